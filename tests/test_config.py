@@ -1,0 +1,176 @@
+"""Every configuration field is checked when built, with a message naming it."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+import wfjax
+
+BAD_FIELDS = [
+    (
+        wfjax.RobotConfig,
+        "wheel_base",
+        0.0,
+        r"robot.wheel_base=0.0 is invalid: must be a finite number in \(0.0",
+    ),
+    (wfjax.RobotConfig, "wheel_radius", -1.0, "robot.wheel_radius=-1.0"),
+    (wfjax.RobotConfig, "body_radius", float("nan"), "robot.body_radius=nan"),
+    (wfjax.RobotConfig, "speed", float("inf"), "robot.speed=inf"),
+    (wfjax.RobotConfig, "speed", "fast", "robot.speed='fast'"),
+    (
+        wfjax.RobotConfig,
+        "max_wheel_speed",
+        1.0,
+        r"robot.max_wheel_speed=1.0 is invalid: must be >= robot.speed",
+    ),
+    (wfjax.SensorConfig, "angles", (), "sensor.angles=()"),
+    (wfjax.SensorConfig, "angles", (0.0, float("nan")), "sensor.angles"),
+    (wfjax.SensorConfig, "angles", (10.0,), r"sensor.angles=\(10.0,\) is invalid: must be a non-empty list"),
+    (wfjax.SensorConfig, "max_range", 0, "sensor.max_range=0"),
+    (wfjax.SensorConfig, "noise_std", -0.1, "sensor.noise_std=-0.1"),
+    (wfjax.ControllerConfig, "setpoint", 0.0, "controller.setpoint=0.0"),
+    (wfjax.ControllerConfig, "output_limit", -2.0, "controller.output_limit=-2.0"),
+    (wfjax.ControllerConfig, "integral_limit", -1.0, "controller.integral_limit=-1.0"),
+    (wfjax.ControllerConfig, "derivative_filter", -1.0, "controller.derivative_filter=-1.0"),
+    (wfjax.SimulationConfig, "dt", 0.0, "simulation.dt=0.0"),
+    (wfjax.SimulationConfig, "steps", 0, "simulation.steps=0 is invalid: must be an integer >= 1"),
+    (wfjax.SimulationConfig, "steps", 10.5, "simulation.steps=10.5"),
+    (
+        wfjax.SimulationConfig,
+        "objective",
+        "rms",
+        r"simulation.objective='rms' is invalid: must be one of \('mse'",
+    ),
+    (wfjax.SimulationConfig, "crash_weight", 1.0, "simulation.crash_weight=1.0"),
+    (wfjax.SimulationConfig, "stall_weight", -1.0, "simulation.stall_weight=-1.0"),
+    (wfjax.SimulationConfig, "min_progress", 1.5, "simulation.min_progress=1.5"),
+    (wfjax.SimulationConfig, "precision", "float16", "simulation.precision='float16'"),
+    (wfjax.EncodingConfig, "preset", "paper", "encoding.preset='paper'"),
+    (wfjax.EncodingConfig, "digits", 0, "encoding.digits=0"),
+    (
+        wfjax.EncodingConfig,
+        "leading_exponent",
+        (0, 0, 0),
+        r"encoding.leading_exponent=\(0, 0, 0\) is invalid: must be \(-1",
+    ),
+    (wfjax.ACAConfig, "alpha", -1.0, "aca.alpha=-1.0"),
+    (wfjax.ACAConfig, "beta", 1000.0, "aca.beta=1000.0"),
+    (
+        wfjax.ACAConfig,
+        "evaporation",
+        1.0,
+        r"aca.evaporation=1.0 is invalid: must be a finite number in \[0.0, 1.0\)",
+    ),
+    (wfjax.ACAConfig, "q", 0.0, "aca.q=0.0"),
+    (wfjax.ACAConfig, "tau0", 0.0, "aca.tau0=0.0"),
+    (wfjax.ACAConfig, "eta0", -1.0, "aca.eta0=-1.0"),
+    (wfjax.GAConfig, "tournament_size", 0, "ga.tournament_size=0"),
+    (wfjax.GAConfig, "crossover_rate", 1.5, "ga.crossover_rate=1.5"),
+    (wfjax.GAConfig, "mutation_rate", -0.1, "ga.mutation_rate=-0.1"),
+    (wfjax.GAConfig, "elitism", -1, "ga.elitism=-1"),
+    (wfjax.GAConfig, "encoding", "binary", "ga.encoding='binary'"),
+    (wfjax.GAConfig, "mutation_scale", 0.0, "ga.mutation_scale=0.0"),
+    (wfjax.CourseConfig, "preset", "maze", r"course.preset='maze' is invalid: must be one of \('straight'"),
+    (wfjax.TuneConfig, "optimizer", "pso", "optimizer='pso'"),
+    (wfjax.TuneConfig, "seed", -1, "seed=-1"),
+    (wfjax.TuneConfig, "population", 1, "population=1"),
+    (wfjax.TuneConfig, "generations", 0, "generations=0"),
+    (wfjax.TuneConfig, "chunk", 0, "chunk=0"),
+    (wfjax.TuneConfig, "robot", {"speed": 1}, "robot="),
+]
+
+
+@pytest.mark.parametrize(
+    "cls,name,value,message", BAD_FIELDS, ids=[f"{c.__name__}.{n}={v!r}" for c, n, v, _ in BAD_FIELDS]
+)
+def test_each_bad_field_raises_value_error_naming_it(cls, name, value, message):
+    with pytest.raises(ValueError, match=message):
+        cls(**{name: value})
+    # dataclasses.replace re-runs the checks
+    with pytest.raises(ValueError, match=message):
+        dataclasses.replace(cls(), **{name: value})
+
+
+def test_defaults_and_public_fields():
+    cfg = wfjax.TuneConfig()
+    assert (cfg.optimizer, cfg.seed, cfg.population, cfg.generations) == ("aca", 0, 50, 300)
+    assert cfg.course.walls.shape == (6, 2, 2)
+    assert cfg.sensor.angles.shape == (7,)
+    assert cfg.sensor.max_range == 100.0
+    assert cfg.encoding.digits == 5
+    assert cfg.encoding.leading_exponent == (-1, -1, -1)
+    np.testing.assert_allclose(cfg.encoding.upper, 0.99999)
+    eq11 = wfjax.EncodingConfig(preset="eq11")
+    assert eq11.leading_exponent == (0, 0, 0)
+    np.testing.assert_allclose(eq11.upper, 9.9999)
+    custom = wfjax.EncodingConfig(preset="custom", leading_exponent=(1, 0, -1))
+    np.testing.assert_allclose(custom.upper, [99.999, 9.9999, 0.99999])
+    assert (cfg.robot.wheel_base, cfg.robot.wheel_radius) == (10.0, 3.5)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.seed = 3  # type: ignore[misc]
+
+
+def test_custom_encoding_needs_three_integer_exponents():
+    with pytest.raises(ValueError, match="encoding.leading_exponent=None is invalid: must be three integers"):
+        wfjax.EncodingConfig(preset="custom")
+    with pytest.raises(ValueError, match="encoding.leading_exponent"):
+        wfjax.EncodingConfig(preset="custom", leading_exponent=(0.5, 0, 0))
+
+
+def test_course_validation():
+    with pytest.raises(ValueError, match="exactly one of them given"):
+        wfjax.CourseConfig(preset="custom")
+    with pytest.raises(ValueError, match="course.preset='l_room' is invalid: must be 'custom'"):
+        wfjax.CourseConfig(polygon=((0, 0), (1, 0), (0, 1)))
+    with pytest.raises(ValueError, match="course.polygon"):
+        wfjax.CourseConfig(preset="custom", polygon=((0, 0), (1, 0)))
+    with pytest.raises(ValueError, match="finite coordinates"):
+        wfjax.CourseConfig(preset="custom", polyline=((0, 0), (float("nan"), 0)))
+    with pytest.raises(ValueError, match="non-zero area"):
+        wfjax.CourseConfig(preset="custom", polygon=((0, 0), (1, 0), (2, 0)))
+    with pytest.raises(
+        ValueError,
+        match=r"course.walls\[1\]=\[\[100.0, 0.0\], \[100.0, 0.0\]\] is invalid: "
+        r"must be a segment of non-zero length",
+    ):
+        wfjax.CourseConfig(preset="custom", polyline=((0, 0), (100, 0), (100, 0), (100, 50)))
+    with pytest.raises(ValueError, match="course.extra_walls\\[0\\]"):
+        wfjax.CourseConfig(extra_walls=(((0, 0), (1, 1), (2, 2)),))
+    with pytest.raises(ValueError, match="course.start"):
+        wfjax.CourseConfig(start=(1.0, 2.0))
+
+
+def test_start_pose_is_checked_against_the_walls():
+    inside_but_close = wfjax.CourseConfig(start=(50.0, 3.0, 0.0))
+    with pytest.raises(
+        ValueError, match=r"farther than robot.body_radius = 6.0 cm from every wall \(it is 3 cm"
+    ):
+        wfjax.TuneConfig(course=inside_but_close)
+    outside = wfjax.CourseConfig(start=(150.0, 150.0, 0.0))  # in the L's missing quarter
+    with pytest.raises(ValueError, match="a pose inside the room"):
+        wfjax.TuneConfig(course=outside)
+    # a start pose that is fine for the default robot fails for a fat one
+    with pytest.raises(ValueError, match="robot.body_radius = 25.0"):
+        wfjax.TuneConfig(robot=wfjax.RobotConfig(body_radius=25.0))
+
+
+def test_custom_polygon_is_oriented_for_right_wall_following():
+    square = ((0, 0), (0, 100), (100, 100), (100, 0))  # clockwise
+    cfg = wfjax.TuneConfig(course=wfjax.CourseConfig(preset="custom", polygon=square))
+    geo = cfg.geometry
+    # stored counter-clockwise; start 20 cm left of the first wall, heading along it
+    assert geo.closed
+    x, y, theta = geo.start
+    a, b = geo.walls[0]
+    assert math.atan2(*(b - a)[::-1]) == pytest.approx(theta)
+    tr = wfjax.simulate((0.3, 0.0, 0.3), cfg)
+    assert not tr.summary["crashed"] and tr.summary["progress"] > 400
+
+
+def test_cross_field_checks():
+    with pytest.raises(ValueError, match="ga.elitism=50 is invalid: must be < population = 50"):
+        wfjax.TuneConfig(ga=wfjax.GAConfig(elitism=50))
+    with pytest.raises(ValueError, match="ga.tournament_size=9 is invalid"):
+        wfjax.TuneConfig(population=8, ga=wfjax.GAConfig(tournament_size=9, elitism=1))

@@ -1,0 +1,206 @@
+"""The rollout and evaluate against the NumPy reference, closed forms and orderings."""
+
+import dataclasses
+import math
+
+import chex
+import jax
+import numpy as np
+import pytest
+from conftest import GOOD_GAINS
+
+import wfjax
+from wfjax import _evaluate, reference
+
+DEFAULT = wfjax.TuneConfig()
+# In the middle of the 200 x 150 cm room with a 50 cm sensor: every ray misses.
+LOST = dataclasses.replace(
+    DEFAULT,
+    course=wfjax.CourseConfig(preset="rectangle", start=(100.0, 75.0, 0.0)),
+    sensor=wfjax.SensorConfig(max_range=50.0),
+)
+
+
+def with_sim(cfg=DEFAULT, **kwargs):
+    return dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, **kwargs))
+
+
+def test_good_gains_follow_a_full_lap_without_collision():
+    tr = wfjax.simulate(GOOD_GAINS, DEFAULT)
+    s = tr.summary
+    loop = float(np.linalg.norm(tr.walls[:, 1] - tr.walls[:, 0], axis=1).sum())
+    assert not s["crashed"] and s["lost_steps"] == 0
+    assert s["progress"] >= loop  # more than one lap: all five inner corners and the outer one
+    assert not tr.crashed.any()
+    assert tr.wall_distance.min() > DEFAULT.robot.body_radius
+    # No failure: the fitness is exactly the objective, the paper's eq. (18).
+    assert s["fitness"] == s["objective"]
+    assert s["fitness"] == pytest.approx(np.mean(tr.error**2), rel=1e-5)
+
+
+@pytest.mark.parametrize("preset", ["straight", "rectangle", "l_room", "corridor"])
+def test_good_gains_follow_every_preset(preset):
+    cfg = dataclasses.replace(DEFAULT, course=wfjax.CourseConfig(preset=preset))
+    s = wfjax.simulate(GOOD_GAINS, cfg).summary
+    assert not s["crashed"] and s["lost_steps"] == 0
+    assert s["progress"] > 0.9 * cfg.robot.speed * cfg.simulation.duration
+
+
+@pytest.mark.parametrize(
+    "preset,gains,objective",
+    [
+        ("l_room", GOOD_GAINS, "mse"),
+        ("l_room", (0.05, 0.02, 0.1), "iae"),
+        ("rectangle", (0.5, 0.05, 0.4), "itae"),
+        ("corridor", (0.2, 0.0, 0.3), "rmse"),
+        ("l_room", (0.0, 0.0, 0.0), "mse"),  # drives straight into the first corner: a crash
+        ("lost", (0.05, 0.0, 0.0), "mse"),  # sees no wall, circles in the middle of the room
+    ],
+)
+def test_rollout_matches_numpy_reference(preset, gains, objective):
+    cfg = LOST if preset == "lost" else dataclasses.replace(DEFAULT, course=wfjax.CourseConfig(preset=preset))
+    cfg = with_sim(cfg, objective=objective, precision="float64", steps=400)
+    want = reference.rollout(gains, cfg)
+    got = wfjax.simulate(gains, cfg).summary
+    for key in ("fitness", "objective", "true_mse", "progress"):
+        assert got[key] == pytest.approx(want[key], rel=1e-6, abs=1e-6), key
+    for key in ("crashed", "crash_step", "lost_steps"):
+        assert got[key] == want[key], key
+
+
+def test_reference_cases_exercise_the_penalties():
+    cfg = with_sim(precision="float64", steps=400)
+    crash = reference.rollout((0.0, 0.0, 0.0), cfg)
+    lost = reference.rollout((0.05, 0.0, 0.0), with_sim(LOST, precision="float64", steps=400))
+    assert crash["crashed"] and crash["fitness"] > crash["objective"]
+    assert lost["lost_steps"] == 400 and not lost["crashed"]
+    assert lost["fitness"] == pytest.approx(lost["objective"] + (50.0 - 20.0) ** 2)  # full stall
+
+
+def test_batch_equals_singles_bit_identical_and_no_recompile():
+    rng = np.random.default_rng(0)
+    gains = rng.uniform(0.0, 1.0, size=(16, 3)).astype(np.float32)
+    batch = np.asarray(wfjax.evaluate(gains, DEFAULT))
+    singles = np.array([np.asarray(wfjax.evaluate(g, DEFAULT))[0] for g in gains])
+    chex.assert_shape(batch, (16,))
+    np.testing.assert_array_equal(batch, singles)
+    np.testing.assert_array_equal(batch[:3], np.asarray(wfjax.evaluate(gains[:3], DEFAULT)))
+    np.testing.assert_array_equal(batch, np.asarray(wfjax.evaluate(gains, DEFAULT)))
+    compiled = _evaluate._summaries._cache_size()
+    wfjax.evaluate(gains * 0.5, DEFAULT)
+    wfjax.evaluate(gains + 0.1, dataclasses.replace(DEFAULT, seed=3))
+    assert _evaluate._summaries._cache_size() == compiled
+
+
+def test_no_retrace_for_new_values_of_the_traced_parameters():
+    # Speed, setpoint, walls' coordinates ... are traced: changing them does not retrace.
+    params, static = wfjax._rollout.sim_params(DEFAULT)
+
+    def batch(gains, p):
+        return jax.vmap(lambda g: wfjax._rollout.rollout(g, p, static).fitness)(gains)
+
+    chex.clear_trace_counter()
+    fn = jax.jit(chex.assert_max_traces(batch, n=1))
+    fn(np.zeros((4, 3), np.float32), params)
+    bigger_l = 1.5 * DEFAULT.course.walls[:, 0, :]  # six walls again, other coordinates
+    faster = dataclasses.replace(
+        DEFAULT,
+        robot=wfjax.RobotConfig(speed=25.0),
+        course=wfjax.CourseConfig(preset="custom", polygon=bigger_l),
+    )
+    fn(np.ones((4, 3), np.float32), wfjax._rollout.sim_params(faster)[0])
+
+
+def straight_at_wall(distance):
+    course = wfjax.CourseConfig(preset="straight", start=(0.0, distance, -math.pi / 2))
+    return dataclasses.replace(DEFAULT, course=course)
+
+
+def test_crashing_later_scores_better():
+    zero = np.zeros((1, 3), np.float32)
+    results = [wfjax.summarize(zero, straight_at_wall(d)) for d in (20.0, 40.0, 80.0)]
+    steps = [int(r.crash_step[0]) for r in results]
+    fitness = [float(r.fitness[0]) for r in results]
+    assert all(bool(r.crashed[0]) for r in results)
+    # 20 cm/s towards the wall, stopping at body_radius = 6 cm: (d - 6) / (20 * 0.05) steps.
+    assert steps == [14, 34, 74]
+    assert fitness[0] > fitness[1] > fitness[2]
+
+
+def test_invalid_gains_score_the_worst_and_never_nan():
+    gains = np.array(
+        [
+            [np.nan, 0.1, 0.1],
+            [0.1, np.inf, 0.1],
+            [0.1, 0.1, -np.inf],
+            [1e9, 1e9, 1e9],
+            [-1e9, 0.0, 1e9],
+            [-0.3, -0.1, -0.2],
+            list(GOOD_GAINS),
+        ],
+        dtype=np.float32,
+    )
+    fitness = np.asarray(wfjax.evaluate(gains, DEFAULT))
+    assert np.all(np.isfinite(fitness))
+    m, s, c = DEFAULT.simulation, DEFAULT.sensor, DEFAULT.controller
+    c_worst = max(s.max_range - c.setpoint, c.setpoint) ** 2
+    worst = (m.crash_weight + m.stall_weight) * c_worst
+    np.testing.assert_allclose(fitness[:3], worst, rtol=1e-6)
+    # Huge gains saturate the output (bang-bang control): finite, whatever their score.
+    assert np.all(fitness[3:6] <= worst)
+    assert fitness[5] > fitness[6]  # negative gains steer the wrong way
+
+
+def test_losing_the_wall_and_stalling_score_worse_than_following():
+    good = float(wfjax.evaluate(GOOD_GAINS, DEFAULT)[0])
+    lost = wfjax.summarize(np.array([[0.05, 0.0, 0.0]], np.float32), LOST)
+    assert int(lost.lost_steps[0]) == DEFAULT.simulation.steps and float(lost.fitness[0]) > 100 * good
+    # Far from every wall the robot circles on the spot: no progress, full stall penalty.
+    far = wfjax.CourseConfig(preset="custom", polyline=((5000.0, 0.0), (5000.0, 10.0)), start=(0.0, 0.0, 0.0))
+    cfg = dataclasses.replace(DEFAULT, course=far)
+    s = wfjax.summarize(np.array([[0.05, 0.0, 0.0]], np.float32), cfg)
+    c_worst = (100.0 - 20.0) ** 2
+    assert abs(float(s.progress[0])) < 1.0
+    assert float(s.fitness[0]) == pytest.approx(float(s.objective[0]) + c_worst, rel=1e-5)
+
+
+def test_objectives_relate_as_documented():
+    mse = wfjax.simulate(GOOD_GAINS, DEFAULT)
+    rmse = wfjax.simulate(GOOD_GAINS, with_sim(objective="rmse"))
+    iae = wfjax.simulate(GOOD_GAINS, with_sim(objective="iae"))
+    itae = wfjax.simulate(GOOD_GAINS, with_sim(objective="itae"))
+    assert rmse.summary["fitness"] == pytest.approx(math.sqrt(mse.summary["fitness"]), rel=1e-6)
+    assert iae.summary["fitness"] == pytest.approx(np.mean(np.abs(mse.error)), rel=1e-5)
+    assert itae.summary["fitness"] == pytest.approx(np.mean(mse.t * np.abs(mse.error)), rel=1e-5)
+
+
+def test_trajectory_shapes_and_ground_truth():
+    tr = wfjax.simulate(GOOD_GAINS, DEFAULT)
+    steps, rays = DEFAULT.simulation.steps, len(DEFAULT.sensor.angles)
+    chex.assert_shape([tr.t, tr.x, tr.y, tr.theta, tr.error, tr.wall_distance, tr.crashed], (steps,))
+    chex.assert_shape(tr.ranges, (steps, rays))
+    np.testing.assert_allclose(tr.error, tr.ranges.min(axis=1) - 20.0, atol=1e-4)
+    assert tr.summary["true_mse"] == pytest.approx(np.mean((tr.wall_distance - 20.0) ** 2), rel=1e-4)
+    assert tr.x[0] == pytest.approx(DEFAULT.geometry.start[0])
+
+
+def test_sensor_noise_is_keyed_and_common_to_the_batch():
+    noisy = dataclasses.replace(DEFAULT, sensor=wfjax.SensorConfig(noise_std=1.0))
+    gains = np.tile(np.asarray(GOOD_GAINS, np.float32), (2, 1))
+    a = np.asarray(wfjax.evaluate(gains, noisy, key=jax.random.key(1)))
+    b = np.asarray(wfjax.evaluate(gains, noisy, key=jax.random.key(1)))
+    c = np.asarray(wfjax.evaluate(gains, noisy, key=jax.random.key(2)))
+    np.testing.assert_array_equal(a, b)
+    assert a[0] == a[1]  # every candidate sees the same noise
+    assert a[0] != c[0]
+    clean = float(wfjax.evaluate(GOOD_GAINS, DEFAULT)[0])
+    assert a[0] > clean
+    tr = wfjax.simulate(GOOD_GAINS, noisy, key=jax.random.key(1))
+    assert not np.allclose(tr.ranges, wfjax.simulate(GOOD_GAINS, DEFAULT).ranges)
+
+
+def test_gain_shape_is_checked():
+    with pytest.raises(ValueError, match=r"gains has shape \(2, 2\): must be \(N, 3\)"):
+        wfjax.evaluate(np.zeros((2, 2)), DEFAULT)
+    with pytest.raises(ValueError, match="simulate takes one gain set"):
+        wfjax.simulate(np.zeros((2, 3)), DEFAULT)

@@ -1,0 +1,113 @@
+"""Ray casting and wall distance against the slow NumPy reference in wfjax.reference."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import assume, given
+from hypothesis import strategies as st
+
+from wfjax import _sensor, reference
+from wfjax._course import point_segment_distance, preset_geometry
+
+L_ROOM = preset_geometry("l_room", "right", 20.0).walls
+CORRIDOR = preset_geometry("corridor", "right", 20.0).walls
+MAX_RANGE = 150.0
+
+
+def cast(x, y, heading, angles, walls, max_range=MAX_RANGE):
+    walls = np.asarray(walls, dtype=np.float64)
+    with jax.enable_x64(True):
+        return np.asarray(
+            _sensor.cast_rays(
+                jnp.float64(x),
+                jnp.float64(y),
+                jnp.float64(heading),
+                jnp.asarray(angles, jnp.float64),
+                jnp.asarray(walls[:, 0]),
+                jnp.asarray(walls[:, 1] - walls[:, 0]),
+                jnp.float64(max_range),
+            )
+        )
+
+
+@given(
+    x=st.floats(-20, 220),
+    y=st.floats(-20, 220),
+    heading=st.floats(-math.pi, math.pi),
+    angles=st.lists(st.floats(-2 * math.pi, 2 * math.pi), min_size=1, max_size=5),
+    course=st.sampled_from(["l_room", "corridor"]),
+)
+def test_cast_rays_matches_numpy_reference(x, y, heading, angles, course):
+    walls = L_ROOM if course == "l_room" else CORRIDOR
+    # Standing exactly on a wall is a measure-zero boundary case (tested on its own below).
+    assume(point_segment_distance(np.array([[x, y]]), walls).min() > 1e-6)
+    got = cast(x, y, heading, angles, walls)
+    want = [reference.ray_range(x, y, heading + a, walls, MAX_RANGE) for a in angles]
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-7)
+
+
+def test_miss_returns_max_range_and_hit_is_exact():
+    wall = np.array([[[0.0, 10.0], [100.0, 10.0]]])
+    # Pointing up at the wall from (50, 0): range 10. Pointing down: miss.
+    got = cast(50.0, 0.0, math.pi / 2, [0.0, math.pi], wall)
+    np.testing.assert_allclose(got, [10.0, MAX_RANGE])
+    # A hit farther than max_range reads max_range.
+    assert cast(50.0, 0.0, math.pi / 2, [0.0], wall, max_range=5.0)[0] == 5.0
+    # Past the wall's end: a miss.
+    assert cast(150.0, 0.0, math.pi / 2, [0.0], wall)[0] == MAX_RANGE
+
+
+def test_parallel_and_collinear_rays_are_misses_without_nan():
+    wall = np.array([[[0.0, 10.0], [100.0, 10.0]]])
+    parallel = cast(0.0, 0.0, 0.0, [0.0], wall)  # parallel, 10 cm below
+    collinear = cast(-10.0, 10.0, 0.0, [0.0], wall)  # along the wall's own line
+    assert parallel[0] == MAX_RANGE and collinear[0] == MAX_RANGE
+    # A degenerate (zero-length) wall gives no NaN either.
+    dot = np.array([[[5.0, 5.0], [5.0, 5.0]]])
+    assert np.all(np.isfinite(cast(0.0, 0.0, 0.0, [0.0, 0.7], dot)))
+
+
+def test_ray_from_a_corner_and_into_a_corner():
+    # Standing in the room's corner (0, 0) the sensor touches both walls: every ray reads 0.
+    angles = [0.0, math.pi / 2, math.pi / 4, -math.pi / 4]
+    got = cast(0.0, 0.0, 0.0, angles, L_ROOM)
+    want = [reference.ray_range(0.0, 0.0, a, L_ROOM, MAX_RANGE) for a in angles]
+    np.testing.assert_allclose(got, want, atol=1e-9)
+    np.testing.assert_allclose(got, 0.0, atol=1e-9)
+    # A ray aimed exactly at the reflex corner (100, 100), where two walls meet, hits it:
+    # no leak through the shared vertex, in float64 and in float32.
+    assert cast(1.0, 1.0, math.pi / 4, [0.0], L_ROOM)[0] == pytest.approx(99 * math.sqrt(2))
+    walls = L_ROOM.astype(np.float32)
+    r32 = _sensor.cast_rays(
+        jnp.float32(1.0),
+        jnp.float32(1.0),
+        jnp.float32(math.pi / 4),
+        jnp.zeros(1, jnp.float32),
+        jnp.asarray(walls[:, 0]),
+        jnp.asarray(walls[:, 1] - walls[:, 0]),
+        jnp.float32(MAX_RANGE),
+    )
+    assert float(r32[0]) == pytest.approx(99 * math.sqrt(2), rel=1e-5)
+
+
+@given(x=st.floats(-50, 250), y=st.floats(-50, 250))
+def test_wall_distances_match_numpy(x, y):
+    walls = L_ROOM
+    vec = walls[:, 1] - walls[:, 0]
+    with jax.enable_x64(True):
+        dist, along = _sensor.wall_distances(
+            jnp.float64(x),
+            jnp.float64(y),
+            jnp.asarray(walls[:, 0]),
+            jnp.asarray(vec),
+            jnp.asarray(1.0 / np.sum(vec**2, -1)),
+        )
+    want = [reference.point_wall_distance(x, y, a, b) for a, b in walls]
+    np.testing.assert_allclose(np.asarray(dist), [w[0] for w in want], atol=1e-9)
+    np.testing.assert_allclose(np.asarray(along), [w[1] for w in want], atol=1e-9)
+    np.testing.assert_allclose(
+        np.asarray(dist), point_segment_distance(np.array([[x, y]]), walls)[0], atol=1e-9
+    )

@@ -1,0 +1,67 @@
+"""Ray-cast range sensor and true wall distance, vectorised over walls.
+
+Masked like MuJoCo MJX's ray code: divisions are made safe, misses become
+``inf`` before the ``min``, and no NaN can leave. Lengths in cm, angles in rad.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+_PARALLEL_EPS = 1e-9
+
+
+def cross2(ax, ay, bx, by):
+    """z-component of the 2-D cross product a x b."""
+    return ax * by - ay * bx
+
+
+def cast_rays(x, y, theta, ray_angles, wall_start, wall_vec, max_range):
+    """Ranges along rays from a pose to the first wall hit.
+
+    Args:
+        x, y: () robot position, cm.
+        theta: () heading, rad.
+        ray_angles: (num_rays,) mount angles relative to the heading, rad.
+        wall_start: (num_walls, 2) first end point of each wall, cm.
+        wall_vec: (num_walls, 2) second end point minus first, cm.
+        max_range: () range returned when nothing is hit within it, cm.
+
+    Returns:
+        (num_rays,) ranges in [0, max_range], cm. A ray parallel to a wall
+        (including one lying along it) does not hit that wall.
+    """
+    phi = theta + ray_angles
+    dx = jnp.cos(phi)[:, None]
+    dy = jnp.sin(phi)[:, None]
+    sx, sy = wall_vec[None, :, 0], wall_vec[None, :, 1]
+    wx = wall_start[None, :, 0] - x
+    wy = wall_start[None, :, 1] - y
+    denom = cross2(dx, dy, sx, sy)
+    parallel = jnp.abs(denom) < _PARALLEL_EPS
+    safe = jnp.where(parallel, 1.0, denom)
+    t = cross2(wx, wy, sx, sy) / safe  # distance along the ray
+    u = cross2(wx, wy, dx, dy) / safe  # position along the wall, 0..1
+    hit = (~parallel) & (t >= 0.0) & (u >= 0.0) & (u <= 1.0)
+    ranges = jnp.min(jnp.where(hit, t, jnp.inf), axis=-1)
+    return jnp.minimum(ranges, max_range)
+
+
+def wall_distances(x, y, wall_start, wall_vec, wall_inv_len2):
+    """Distance from a point to every wall segment.
+
+    Args:
+        x, y: () point, cm.
+        wall_start, wall_vec: (num_walls, 2) segments, cm.
+        wall_inv_len2: (num_walls,) 1 / |wall_vec|^2, 1/cm^2.
+
+    Returns:
+        distance: (num_walls,) cm; along: (num_walls,) clamped position of the
+        closest point along each wall, 0..1.
+    """
+    rx = x - wall_start[:, 0]
+    ry = y - wall_start[:, 1]
+    along = jnp.clip((rx * wall_vec[:, 0] + ry * wall_vec[:, 1]) * wall_inv_len2, 0.0, 1.0)
+    ex = rx - along * wall_vec[:, 0]
+    ey = ry - along * wall_vec[:, 1]
+    return jnp.sqrt(ex * ex + ey * ey), along

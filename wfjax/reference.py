@@ -1,0 +1,149 @@
+"""Slow, obviously-correct NumPy references of the simulator.
+
+Written to be read, not to be fast: plain Python loops, float64, no shared code with
+the JAX implementation. Tests check wfjax against them; the benchmark times them as
+"what a Python user would write instead" (one candidate at a time, as MATLAB code is).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def ray_range(x, y, heading, walls, max_range):
+    """Distance along one ray (absolute direction ``heading``, rad) to the first wall.
+
+    Solves ``origin + t d = a + u (b - a)`` for every wall with ``np.linalg.solve``;
+    a singular system (parallel ray) is a miss. Returns ``max_range`` on a miss.
+    """
+    d = np.array([math.cos(heading), math.sin(heading)])
+    best = math.inf
+    for a, b in walls:
+        a = np.asarray(a, dtype=np.float64)
+        b = np.asarray(b, dtype=np.float64)
+        m = np.column_stack([d, a - b])  # t d - u (b - a) = a - origin
+        if abs(np.linalg.det(m)) < 1e-9:
+            continue
+        t, u = np.linalg.solve(m, a - np.array([x, y]))
+        if t >= 0.0 and 0.0 <= u <= 1.0:
+            best = min(best, t)
+    return min(best, max_range)
+
+
+def point_wall_distance(x, y, a, b):
+    """Distance from (x, y) to the segment a-b and the closest point's fraction along it."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    p = np.array([x, y])
+    s = b - a
+    u = float(np.clip(np.dot(p - a, s) / np.dot(s, s), 0.0, 1.0))
+    return float(np.linalg.norm(p - (a + u * s))), u
+
+
+def rollout(gains, cfg):
+    """Simulate one candidate exactly as documented in ``wfjax._rollout``.
+
+    Args:
+        gains: (3,) Kp, Ki, Kd. cfg: TuneConfig (noise-free).
+
+    Returns:
+        dict with fitness, objective, true_mse, crashed, crash_step, lost_steps, progress.
+    """
+    kp, ki, kd = (float(g) for g in gains)
+    geo = cfg.geometry
+    walls = [(w[0], w[1]) for w in geo.walls]
+    followed = list(geo.followed)
+    lengths = [float(np.linalg.norm(walls[k][1] - walls[k][0])) for k in range(len(walls))]
+    arc_start = {}
+    total = 0.0
+    for k in followed:
+        arc_start[k] = total
+        total += lengths[k]
+    loop = total if geo.closed else 0.0
+    r, s, c, m = cfg.robot, cfg.sensor, cfg.controller, cfg.simulation
+    worst_error = max(s.max_range - c.setpoint, c.setpoint)
+    duration = m.steps * m.dt
+
+    def step_cost(error, time):
+        if m.objective in ("mse", "rmse"):
+            return error**2
+        if m.objective == "iae":
+            return abs(error)
+        return time * abs(error)
+
+    c_worst = step_cost(worst_error, duration)
+    crash_cost = m.crash_weight * c_worst
+
+    def arc_position(x, y):
+        best_k, best_d, best_u = None, math.inf, 0.0
+        for k in followed:
+            d, u = point_wall_distance(x, y, *walls[k])
+            if d < best_d:
+                best_k, best_d, best_u = k, d, u
+        return arc_start[best_k] + best_u * lengths[best_k]
+
+    def sensed(x, y, theta):
+        return min(ray_range(x, y, theta + a, walls, s.max_range) for a in s.angles)
+
+    x, y, theta = (float(v) for v in geo.start)
+    previous_error = sensed(x, y, theta) - c.setpoint
+    integral = 0.0
+    derivative = 0.0
+    blend = m.dt / (c.derivative_filter + m.dt)
+    alive = True
+    arc = arc_position(x, y)
+    progress = cost = objective = true_sq = 0.0
+    alive_steps = lost_steps = 0
+    for t in range(m.steps):
+        wall_distance = min(point_wall_distance(x, y, a, b)[0] for a, b in walls)
+        alive = alive and wall_distance > r.body_radius
+        new_arc = arc_position(x, y)
+        if alive:
+            delta = new_arc - arc
+            if loop > 0:
+                delta -= loop * round(delta / loop)
+            progress += delta
+        arc = new_arc
+        error = sensed(x, y, theta) - c.setpoint
+        integral = min(max(integral + error * m.dt, -c.integral_limit), c.integral_limit)
+        derivative += blend * ((error - previous_error) / m.dt - derivative)
+        u = kp * error + ki * integral + kd * derivative
+        previous_error = error
+        u = min(max(u, -c.output_limit), c.output_limit)
+        omega_cmd = -u
+        right = (r.speed + omega_cmd * r.wheel_base / 2) / r.wheel_radius
+        left = (r.speed - omega_cmd * r.wheel_base / 2) / r.wheel_radius
+        right = min(max(right, -r.max_wheel_speed), r.max_wheel_speed)
+        left = min(max(left, -r.max_wheel_speed), r.max_wheel_speed)
+        v = r.wheel_radius * (right + left) / 2
+        omega = r.wheel_radius * (right - left) / r.wheel_base
+        if alive:
+            x, y, theta = (
+                x + v * math.cos(theta) * m.dt,
+                y + v * math.sin(theta) * m.dt,
+                theta + omega * m.dt,
+            )
+            cost += step_cost(error, t * m.dt)
+            objective += step_cost(error, t * m.dt)
+            true_sq += (wall_distance - c.setpoint) ** 2
+            alive_steps += 1
+            lost_steps += error >= s.max_range - c.setpoint
+        else:
+            cost += crash_cost
+    target = m.min_progress * r.speed * duration
+    shortfall = min(max(1.0 - progress / target, 0.0), 1.0) if target > 0 else 0.0
+    fitness = cost / m.steps + m.stall_weight * c_worst * shortfall
+    objective /= max(alive_steps, 1)
+    if m.objective == "rmse":
+        fitness, objective = math.sqrt(fitness), math.sqrt(objective)
+    return {
+        "fitness": fitness,
+        "objective": objective,
+        "true_mse": true_sq / max(alive_steps, 1),
+        "crashed": not alive,
+        "crash_step": alive_steps,
+        "lost_steps": lost_steps,
+        "progress": progress,
+    }
