@@ -12,7 +12,8 @@ from wfjax._config import (
     TuneConfig,
     load_config,
 )
-from wfjax._evaluate import Trajectory, evaluate, simulate, summarize
+from wfjax._evaluate import Trajectory, evaluate, lap_length, simulate, summarize
+from wfjax._tune import History, Timing, TuneResult, minimize, tune
 
 __version__ = "0.1.0"
 
@@ -22,13 +23,19 @@ __all__ = [
     "CourseConfig",
     "EncodingConfig",
     "GAConfig",
+    "History",
     "RobotConfig",
     "SensorConfig",
     "SimulationConfig",
+    "Timing",
     "Trajectory",
     "TuneConfig",
+    "TuneResult",
     "evaluate",
+    "lap_length",
     "load_config",
+    "minimize",
     "simulate",
     "summarize",
+    "tune",
 ]

@@ -20,7 +20,6 @@ import numpy as np
 from wfjax import _course
 
 OBJECTIVES = ("mse", "rmse", "iae", "itae")
-OPTIMIZERS = ("aca", "ga")
 PRECISIONS = ("float32", "float64")
 ENCODING_PRESETS = {"reported": (-1, -1, -1), "eq11": (0, 0, 0)}
 GA_ENCODINGS = ("digits", "real")
@@ -421,7 +420,9 @@ class TuneConfig:
     ga: GAConfig = field(default_factory=GAConfig)
 
     def __post_init__(self):
-        _choice("optimizer", self.optimizer, OPTIMIZERS)
+        from wfjax.optimizers import registered
+
+        _choice("optimizer", self.optimizer, registered())
         _integer("seed", self.seed, 0, 2**32 - 1)
         _integer("population", self.population, 2, 10_000_000)
         _integer("generations", self.generations, 1, 10_000_000)
@@ -494,8 +495,8 @@ def _from_dict(cls, data: Any, prefix: str):
     for key, value in data.items():
         if key not in names:
             close = difflib.get_close_matches(key, list(names), n=1)
-            hint = f"; did you mean {prefix}{close[0]!r}?" if close else ""
-            raise ValueError(f"unknown key {prefix}{key!r}{hint} (known: {', '.join(names)})")
+            hint = f"; did you mean '{prefix}{close[0]}'?" if close else ""
+            raise ValueError(f"unknown key '{prefix}{key}'{hint} (known: {', '.join(names)})")
         if cls is TuneConfig and key in _SECTIONS:
             kwargs[key] = _from_dict(_SECTIONS[key], value, f"{key}.")
         else:

@@ -119,6 +119,15 @@ def evaluate(gains, cfg: TuneConfig, key=None) -> jax.Array:
     return summarize(gains, cfg, key).fitness
 
 
+def lap_length(cfg: TuneConfig) -> float | None:
+    """Length of the followed wall of a closed course (one lap, cm); None for an open one."""
+    geo = cfg.geometry
+    if not geo.closed:
+        return None
+    walls = geo.walls[geo.followed]
+    return float(np.linalg.norm(walls[:, 1] - walls[:, 0], axis=-1).sum())
+
+
 def simulate(gains, cfg: TuneConfig | None = None, key=None) -> Trajectory:
     """Simulate one run with the trajectory path.
 

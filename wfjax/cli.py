@@ -1,26 +1,40 @@
-"""The ``wfjax`` command line.
+"""The ``wfjax`` command line: ``tune``, ``compare`` and ``simulate``.
 
 Bad input exits with status 2 and one line on stderr naming the problem; no traceback.
+Results are never overwritten without ``--force``, and every file is written whole.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
 USAGE_ERROR = 2
+RESULT_FILES = ["result.json", "convergence.png", "path.png", "error.png"]
+COMPARE_FILES = ["aca.json", "ga.json", "convergence.png", "path.png", "error.png", "summary.md"]
 
 
 class UsageError(Exception):
     """A problem with the user's input, reported in one line."""
 
 
-def _load(args):
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, no usage block
+        raise UsageError(f"{message} (see: {self.prog} --help)")
+
+
+def _config(args):
     import wfjax
 
     cfg = wfjax.load_config(args.config) if args.config else wfjax.TuneConfig()
-    return cfg
+    overrides = {
+        k: getattr(args, k)
+        for k in ("optimizer", "seed", "generations")
+        if getattr(args, k, None) is not None
+    }
+    return dataclasses.replace(cfg, **overrides) if overrides else cfg
 
 
 def _prepare_out(out: Path, force: bool, names: list[str]) -> None:
@@ -32,6 +46,127 @@ def _prepare_out(out: Path, force: bool, names: list[str]) -> None:
     out.mkdir(parents=True, exist_ok=True)
 
 
+def format_gains(gains, cfg) -> str:
+    """'Kp=0.87283 Ki=...' with as many decimals as the encoding resolves."""
+    parts = []
+    for name, gain, exponent in zip(("Kp", "Ki", "Kd"), gains, cfg.encoding.leading_exponent, strict=True):
+        decimals = max(0, cfg.encoding.digits - 1 - exponent)
+        parts.append(f"{name}={gain:.{decimals}f}")
+    return " ".join(parts)
+
+
+def describe_run(summary: dict, cfg) -> str:
+    """One line: collision, wall loss and progress of a run."""
+    from wfjax import lap_length
+
+    lap = lap_length(cfg)
+    where = f"{summary['progress'] / lap:.2f} laps" if lap else f"{summary['progress']:.0f} cm along the wall"
+    crash = f"collision at step {summary['crash_step']}" if summary["crashed"] else "no collision"
+    return f"{crash}, wall lost on {summary['lost_steps']} steps, {where}"
+
+
+def _progress(label):
+    def report(done, total, best, mean):
+        print(
+            f"[{label}] generation {done:>{len(str(total))}}/{total}  best {best:.4f}  mean {mean:.4g}",
+            flush=True,
+        )
+
+    return report
+
+
+def _tune_one(cfg):
+    import wfjax
+
+    result = wfjax.tune(cfg, progress=_progress(cfg.optimizer))
+    t = result.timing
+    print(
+        f"{cfg.optimizer.upper()} on {cfg.course.preset}, seed {cfg.seed}: {format_gains(result.gains, cfg)}"
+    )
+    print(f"fitness {result.fitness:.4f} ({cfg.simulation.objective}); {describe_run(result.summary, cfg)}")
+    print(f"compile {t.compile_s:.2f} s, run {t.run_s:.2f} s ({t.ms_per_generation:.2f} ms per generation)")
+    return result
+
+
+def _plot_results(results, labels, out: Path, cfg):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import wfjax
+    from wfjax import plotting
+
+    trajectories = [wfjax.simulate(r.gains, cfg) for r in results]
+    plotting.save(plotting.plot_convergence([r.history for r in results], labels), out / "convergence.png")
+    fig, axes = plt.subplots(
+        1, len(results), figsize=(6 * len(results), 5.5), constrained_layout=True, squeeze=False
+    )
+    for ax, tr, result, label in zip(axes[0], trajectories, results, labels, strict=True):
+        plotting.plot_path(
+            tr, [format_gains(result.gains, cfg)], ax=ax, title=f"{label}: path along the walls"
+        )
+    plotting.save(fig, out / "path.png")
+    plotting.save(plotting.plot_error(trajectories, labels), out / "error.png")
+
+
+def cmd_tune(args) -> int:
+    cfg = _config(args)
+    out = Path(args.out)
+    _prepare_out(out, args.force, RESULT_FILES)
+    result = _tune_one(cfg)
+    result.to_json(out / "result.json")
+    _plot_results([result], [cfg.optimizer.upper()], out, cfg)
+    print(f"wrote {', '.join(str(out / n) for n in RESULT_FILES)}")
+    return 0
+
+
+def cmd_compare(args) -> int:
+    base = _config(args)
+    out = Path(args.out)
+    _prepare_out(out, args.force, COMPARE_FILES)
+    results = []
+    for name in ("aca", "ga"):
+        cfg = dataclasses.replace(base, optimizer=name)
+        results.append(_tune_one(cfg))
+        results[-1].to_json(out / f"{name}.json")
+    _plot_results(results, ["ACA", "GA"], out, base)
+    table = comparison_table(results)
+    from wfjax import _io
+
+    _io.write_text(out / "summary.md", table + "\n")
+    print(table)
+    print(f"wrote {', '.join(str(out / n) for n in COMPARE_FILES)}")
+    return 0
+
+
+def comparison_table(results) -> str:
+    """Markdown table of several results side by side."""
+    rows = ["| | " + " | ".join(r.optimizer.upper() for r in results) + " |", "|---|" + "---|" * len(results)]
+
+    def row(name, cells):
+        rows.append(f"| {name} | " + " | ".join(cells) + " |")
+
+    row("gains", [format_gains(r.gains, r.config) for r in results])
+    row(f"fitness ({results[0].config.simulation.objective})", [f"{r.fitness:.4f}" for r in results])
+    row("true-distance MSE (cm^2)", [f"{r.summary['true_mse']:.3f}" for r in results])
+    row("run", [describe_run(r.summary, r.config) for r in results])
+    row("generation within 1% of final best", [str(first_within(r.history.best_fitness)) for r in results])
+    row("ms per generation", [f"{r.timing.ms_per_generation:.2f}" for r in results])
+    row("compile (s)", [f"{r.timing.compile_s:.2f}" for r in results])
+    return "\n".join(rows)
+
+
+def first_within(best_so_far, tolerance=0.01) -> int:
+    """1-based generation at which best-so-far first comes within ``tolerance`` of its final value."""
+    import numpy as np
+
+    best = np.asarray(best_so_far)
+    final = best[-1]
+    close = np.abs(best - final) <= tolerance * abs(final)
+    return int(np.argmax(close)) + 1
+
+
 def cmd_simulate(args) -> int:
     import matplotlib
 
@@ -39,48 +174,54 @@ def cmd_simulate(args) -> int:
     import wfjax
     from wfjax import plotting
 
-    cfg = _load(args)
+    cfg = _config(args)
     out = Path(args.out)
     _prepare_out(out, args.force, ["path.png", "error.png"])
     tr = wfjax.simulate(tuple(args.gains), cfg)
-    s = tr.summary
-    plotting.save(
-        plotting.plot_path(tr, [f"Kp={args.gains[0]:g} Ki={args.gains[1]:g} Kd={args.gains[2]:g}"]),
-        out / "path.png",
-    )
+    label = f"Kp={args.gains[0]:g} Ki={args.gains[1]:g} Kd={args.gains[2]:g}"
+    plotting.save(plotting.plot_path(tr, [label]), out / "path.png")
     plotting.save(plotting.plot_error(tr), out / "error.png")
     print(
-        f"course {cfg.course.preset}: fitness {s['fitness']:.4f} ({cfg.simulation.objective}), "
-        f"crashed {bool(s['crashed'])}, lost {s['lost_steps']} steps, progress {s['progress']:.0f} cm"
+        f"{cfg.course.preset}, {label}: fitness {tr.summary['fitness']:.4f} ({cfg.simulation.objective}); "
+        f"{describe_run(tr.summary, cfg)}"
     )
-    print(f"wrote {out / 'path.png'} and {out / 'error.png'}")
+    print(f"wrote {out / 'path.png'}, {out / 'error.png'}")
     return 0
 
 
+def _common(p, out_default="wfjax-out"):
+    p.add_argument("--config", help="TOML file mirroring TuneConfig (see README)")
+    p.add_argument("--out", default=out_default, help=f"output folder (default: {out_default})")
+    p.add_argument("--force", action="store_true", help="overwrite results already in --out")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="wfjax", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = _Parser(prog="wfjax", description="Tune a wall-following robot's PID gains with an ant colony.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    tune = sub.add_parser("tune", help="tune the gains (default: the paper's ACA on the L-shaped room)")
+    _common(tune)
+    tune.add_argument("--optimizer", help="aca (default) or ga")
+    tune.add_argument("--seed", type=int)
+    tune.add_argument("--generations", type=int)
+    tune.set_defaults(func=cmd_tune)
+    compare = sub.add_parser("compare", help="ACA and GA on the same config and seed, side by side")
+    _common(compare, "wfjax-compare")
+    compare.add_argument("--seed", type=int)
+    compare.add_argument("--generations", type=int)
+    compare.set_defaults(func=cmd_compare)
     sim = sub.add_parser("simulate", help="simulate one gain set and draw its path")
-    sim.add_argument("--config", help="TOML file mirroring TuneConfig")
+    _common(sim)
     sim.add_argument("--gains", type=float, nargs=3, default=(0.3, 0.0, 0.3), metavar=("KP", "KI", "KD"))
-    sim.add_argument("--out", default="wfjax-out", help="output folder (default: wfjax-out)")
-    sim.add_argument("--force", action="store_true", help="overwrite results already in --out")
     sim.set_defaults(func=cmd_simulate)
     return parser
 
 
-class _Parser(argparse.ArgumentParser):
-    pass
-
-
 def main(argv=None) -> int:
-    parser = build_parser()
     try:
-        args = parser.parse_args(argv)
-    except SystemExit as exc:  # argparse already printed its one-line usage error
-        return int(exc.code or 0)
-    try:
+        args = build_parser().parse_args(argv)
         return args.func(args)
-    except (UsageError, ValueError, FileNotFoundError) as err:
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+    except (UsageError, ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as err:
         print(f"wfjax: error: {err}", file=sys.stderr)
         return USAGE_ERROR

@@ -1,0 +1,110 @@
+"""The command line: happy paths, every error path with its message, no overwrite."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+import wfjax
+from wfjax import cli
+
+
+def run(capsys, *argv):
+    code = cli.main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_tune_writes_result_and_figures_and_refuses_to_overwrite(tmp_path, capsys):
+    out_dir = tmp_path / "out"
+    code, out, err = run(capsys, "tune", "--generations", "4", "--out", str(out_dir), "--seed", "2")
+    assert code == 0, err
+    assert "[aca] generation 4/4" in out and "Kp=" in out and "ms per generation" in out
+    for name in cli.RESULT_FILES:
+        assert (out_dir / name).stat().st_size > 0
+    result = wfjax.TuneResult.from_json(out_dir / "result.json")
+    assert result.seed == 2 and result.config.generations == 4
+    assert not list(out_dir.glob(".*.tmp"))  # temporary files were renamed away
+    before = (out_dir / "result.json").read_text()
+    code, out, err = run(capsys, "tune", "--generations", "4", "--out", str(out_dir))
+    assert code == 2
+    assert err.strip().count("\n") == 0
+    assert "already holds results (result.json" in err and "--force" in err
+    assert (out_dir / "result.json").read_text() == before
+    code, out, err = run(
+        capsys, "tune", "--generations", "4", "--out", str(out_dir), "--force", "--seed", "3"
+    )
+    assert code == 0
+    assert json.loads((out_dir / "result.json").read_text())["config"]["seed"] == 3
+
+
+def test_compare_writes_both_and_a_table(tmp_path, capsys):
+    out_dir = tmp_path / "cmp"
+    code, out, err = run(capsys, "compare", "--generations", "3", "--out", str(out_dir))
+    assert code == 0, err
+    for name in cli.COMPARE_FILES:
+        assert (out_dir / name).exists()
+    table = (out_dir / "summary.md").read_text()
+    assert "| | ACA | GA |" in table and "ms per generation" in table
+    assert wfjax.TuneResult.from_json(out_dir / "ga.json").optimizer == "ga"
+
+
+def test_simulate(tmp_path, capsys):
+    code, out, err = run(capsys, "simulate", "--gains", "0.3", "0", "0.3", "--out", str(tmp_path))
+    assert code == 0 and "no collision" in out and (tmp_path / "path.png").exists()
+
+
+@pytest.mark.parametrize(
+    "toml,message",
+    [
+        ("[aca]\nbeat = 5", "unknown key 'aca.beat'; did you mean 'aca.beta'?"),
+        ("generations = 0", "generations=0 is invalid: must be an integer >= 1"),
+        ("[robot]\nspeed = -3", "robot.speed=-3 is invalid"),
+        ("x = [1,", "TOML syntax error"),
+    ],
+)
+def test_config_errors_exit_2_with_one_line(tmp_path, capsys, toml, message):
+    path = tmp_path / "c.toml"
+    path.write_text(toml)
+    code, out, err = run(capsys, "tune", "--config", str(path), "--out", str(tmp_path / "o"))
+    assert code == 2
+    assert message in err and err.startswith("wfjax: error: ")
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (["tune", "--config", "missing.toml"], "config file not found: missing.toml"),
+        (["tune", "--optimizer", "pso"], "optimizer='pso' is invalid: must be one of ('aca', 'ga')"),
+        (["tune", "--seed", "abc"], "argument --seed: invalid int value: 'abc'"),
+        (["tune", "--generations", "-5"], "generations=-5 is invalid"),
+        (["tune", "--bogus"], "unrecognized arguments: --bogus"),
+        (["fly"], "invalid choice: 'fly'"),
+        ([], "the following arguments are required: command"),
+    ],
+)
+def test_argument_errors_exit_2_with_one_line(tmp_path, capsys, argv, message):
+    code, out, err = run(capsys, *argv)
+    assert code == 2
+    assert message in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_out_that_is_a_file(tmp_path, capsys):
+    target = tmp_path / "file"
+    target.write_text("x")
+    code, out, err = run(capsys, "tune", "--out", str(target))
+    assert code == 2 and "exists and is not a folder" in err
+
+
+def test_python_dash_m_entry_point(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "wfjax", "tune", "--optimizer", "nope"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == ("wfjax: error: optimizer='nope' is invalid: must be one of ('aca', 'ga')")

@@ -1,0 +1,89 @@
+"""tune / minimize: determinism, chunking, result round trip, the acceptance run."""
+
+import dataclasses
+
+import chex
+import numpy as np
+import pytest
+
+import wfjax
+
+SHORT = wfjax.TuneConfig(generations=20, chunk=10)
+
+
+def test_same_seed_bit_identical_other_seed_differs():
+    a, b = wfjax.tune(SHORT), wfjax.tune(SHORT)
+    assert a.gains == b.gains
+    chex.assert_trees_all_equal(a.history, b.history)
+    c = wfjax.tune(dataclasses.replace(SHORT, seed=1))
+    assert c.gains != a.gains
+
+
+@pytest.mark.parametrize("optimizer", ["aca", "ga"])
+def test_chunking_does_not_change_results(optimizer):
+    cfg = dataclasses.replace(SHORT, optimizer=optimizer)
+    whole = wfjax.tune(dataclasses.replace(cfg, chunk=20))
+    pieces = wfjax.tune(dataclasses.replace(cfg, chunk=7))  # 7 + 7 + 6
+    assert whole.gains == pieces.gains
+    chex.assert_trees_all_equal(whole.history, pieces.history)
+
+
+def test_result_fitness_is_evaluate_of_gains_and_history_is_consistent():
+    result = wfjax.tune(SHORT)
+    assert result.fitness == float(wfjax.evaluate(result.gains, SHORT)[0])
+    h = result.history
+    chex.assert_shape([h.best_fitness, h.mean_fitness, h.generation_best], (20,))
+    chex.assert_shape(h.best_gains, (20, 3))
+    assert np.all(np.diff(h.best_fitness) <= 0)
+    assert np.all(h.best_fitness <= h.generation_best)
+    assert h.best_fitness[-1] == pytest.approx(result.fitness, rel=1e-5)
+    assert result.timing.ms_per_generation > 0 and result.timing.run_s > 0
+
+
+def test_second_tune_does_not_recompile():
+    wfjax.tune(SHORT)
+    again = wfjax.tune(dataclasses.replace(SHORT, seed=5))
+    assert again.timing.compile_s == 0.0
+
+
+def test_json_round_trip(tmp_path):
+    result = wfjax.tune(dataclasses.replace(SHORT, optimizer="ga"))
+    path = tmp_path / "result.json"
+    result.to_json(path)
+    back = wfjax.TuneResult.from_json(path)
+    assert back.gains == result.gains and back.fitness == result.fitness
+    assert back.config == result.config and back.seed == result.seed and back.optimizer == "ga"
+    chex.assert_trees_all_close(back.history, result.history)
+    assert back.versions["jax"] == result.versions["jax"]
+    assert back.summary == result.summary
+    # the reloaded config reproduces the run
+    assert wfjax.tune(back.config).gains == result.gains
+
+
+def test_from_json_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="result file not found"):
+        wfjax.TuneResult.from_json(tmp_path / "none.json")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        wfjax.TuneResult.from_json(bad)
+    bad.write_text('{"format": "other"}')
+    with pytest.raises(ValueError, match="not a wfjax result"):
+        wfjax.TuneResult.from_json(bad)
+
+
+def test_progress_is_reported_per_chunk():
+    calls = []
+    wfjax.tune(SHORT, progress=lambda done, total, best, mean: calls.append((done, total)))
+    assert calls == [(10, 20), (20, 20)]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_default_tune_finishes_a_lap_without_collision(seed):
+    cfg = wfjax.TuneConfig(seed=seed)  # the paper's settings: 50 ants, 300 generations
+    result = wfjax.tune(cfg)
+    lap = wfjax.lap_length(cfg)
+    assert not result.summary["crashed"] and result.summary["lost_steps"] == 0
+    assert result.summary["progress"] >= lap
+    # and it beats the hand-picked gain set of the tests
+    assert result.fitness < float(wfjax.evaluate((0.3, 0.0, 0.3), cfg)[0])
