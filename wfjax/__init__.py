@@ -12,8 +12,9 @@ from wfjax._config import (
     TuneConfig,
     load_config,
 )
+from wfjax._devices import device_count, use_cpu_cores
 from wfjax._evaluate import Trajectory, evaluate, lap_length, simulate, summarize
-from wfjax._tune import History, Timing, TuneResult, minimize, tune
+from wfjax._tune import History, Timing, TuneResult, minimize, minimize_seeds, tune, tune_seeds
 
 __version__ = "0.1.0"
 
@@ -31,11 +32,15 @@ __all__ = [
     "Trajectory",
     "TuneConfig",
     "TuneResult",
+    "device_count",
     "evaluate",
     "lap_length",
     "load_config",
     "minimize",
+    "minimize_seeds",
     "simulate",
     "summarize",
     "tune",
+    "tune_seeds",
+    "use_cpu_cores",
 ]

@@ -198,7 +198,9 @@ class RobotConfig:
 @dataclass(frozen=True)
 class SensorConfig:
     """Ray-cast range sensor: mount ``angles`` (rad, relative to the heading; negative is
-    to the right), ``max_range`` (cm, returned on a miss), Gaussian ``noise_std`` (cm).
+    to the right), ``max_range`` (cm, returned on a miss), Gaussian ``noise_std`` (cm)
+    drawn from ``noise_seed`` (the noise is part of the scenario: every candidate and every
+    optimiser seed sees the same realisation).
     The sensed wall distance is the shortest of the rays' ranges. The default is a fan of
     7 rays from 135 deg right-behind to straight ahead (every 22.5 deg): its shortest ray
     approximates the distance to the nearest wall on the right, so the robot rounds outer
@@ -207,6 +209,7 @@ class SensorConfig:
     angles: tuple = tuple(np.linspace(-3 * math.pi / 4, 0.0, 7).tolist())
     max_range: float = 100.0
     noise_std: float = 0.0
+    noise_seed: int = 0
 
     def __post_init__(self):
         try:
@@ -223,16 +226,18 @@ class SensorConfig:
         object.__setattr__(self, "angles", angles)
         _number("sensor.max_range", self.max_range, 0.0, low_open=True)
         _number("sensor.noise_std", self.noise_std, 0.0)
+        _integer("sensor.noise_seed", self.noise_seed, 0, 2**32 - 1)
 
     def __eq__(self, other):
         return (
             isinstance(other, SensorConfig)
             and np.array_equal(self.angles, other.angles)
-            and (self.max_range, self.noise_std) == (other.max_range, other.noise_std)
+            and (self.max_range, self.noise_std, self.noise_seed)
+            == (other.max_range, other.noise_std, other.noise_seed)
         )
 
     def __hash__(self):
-        return hash((tuple(self.angles.tolist()), self.max_range, self.noise_std))
+        return hash((tuple(self.angles.tolist()), self.max_range, self.noise_std, self.noise_seed))
 
 
 @dataclass(frozen=True)

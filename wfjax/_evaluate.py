@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wfjax import _rollout
+from wfjax import _devices, _rollout
 from wfjax._config import TuneConfig
 
 
@@ -56,13 +56,19 @@ def precision_scope(cfg: TuneConfig):
 
 def _noise_key(cfg: TuneConfig, key):
     if key is None:
-        key = jax.random.key(cfg.seed)
+        key = jax.random.key(cfg.sensor.noise_seed)
     return key
 
 
-@functools.partial(jax.jit, static_argnames=("static",))
-def _summaries(gains, params, static, key):
-    return jax.vmap(lambda g: _rollout.rollout(g, params, static, key))(gains)
+def batch_summaries(gains, params, static, key):
+    """Summaries of a (N, 3) batch, candidates sharded over all local devices (traceable)."""
+    n = gains.shape[0]
+    padded = _devices.shard_candidates(_devices.pad_candidates(gains, _devices.padded_size(n)))
+    out = jax.vmap(lambda g: _rollout.rollout(g, params, static, key))(padded)
+    return jax.tree_util.tree_map(lambda a: a[:n], out)
+
+
+_summaries = jax.jit(batch_summaries, static_argnames=("static",))
 
 
 @functools.partial(jax.jit, static_argnames=("static",))
@@ -85,7 +91,7 @@ def summarize(gains, cfg: TuneConfig, key=None) -> _rollout.Summary:
     Args:
         gains: (N, 3) PID gains (Kp, Ki, Kd).
         cfg: the configuration (course, robot, sensor, controller, simulation).
-        key: PRNG key for sensor noise; default ``jax.random.key(cfg.seed)``. All
+        key: PRNG key for sensor noise; default ``jax.random.key(cfg.sensor.noise_seed)``. All
             candidates see the same noise (common random numbers).
 
     Returns:
@@ -94,14 +100,8 @@ def summarize(gains, cfg: TuneConfig, key=None) -> _rollout.Summary:
     with precision_scope(cfg):
         params, static = _rollout.sim_params(cfg, dtype=cfg.simulation.precision)
         batch = _as_gain_batch(gains, params.dt.dtype)
-        n = batch.shape[0]
-        # XLA compiles a batch of one as scalar code, whose rounding differs from the
-        # vectorised code in the last bit; a pad to two keeps every batch size bit-identical.
-        padded = jnp.concatenate([batch, batch]) if n == 1 else batch
-        out = _summaries(padded, params, static, _noise_key(cfg, key))
-        if n == 1:
-            out = jax.tree_util.tree_map(lambda a: a[:1], out)
-    chex.assert_shape(out.fitness, (n,))
+        out = _summaries(batch, params, static, _noise_key(cfg, key))
+    chex.assert_shape(out.fitness, (batch.shape[0],))
     return out
 
 
@@ -111,7 +111,7 @@ def evaluate(gains, cfg: TuneConfig, key=None) -> jax.Array:
     Args:
         gains: (N, 3) or (3,) PID gains (Kp, Ki, Kd).
         cfg: TuneConfig.
-        key: PRNG key for sensor noise (default from ``cfg.seed``).
+        key: PRNG key for sensor noise (default from ``cfg.sensor.noise_seed``).
 
     Returns:
         (N,) fitness, lower is better, never NaN.
@@ -134,7 +134,7 @@ def simulate(gains, cfg: TuneConfig | None = None, key=None) -> Trajectory:
     Args:
         gains: (3,) PID gains (Kp, Ki, Kd).
         cfg: TuneConfig (default ``TuneConfig()``).
-        key: PRNG key for sensor noise (default from ``cfg.seed``).
+        key: PRNG key for sensor noise (default from ``cfg.sensor.noise_seed``).
 
     Returns:
         Trajectory of NumPy arrays.

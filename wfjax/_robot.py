@@ -43,8 +43,13 @@ def saturate(speed, omega, wheel_base, wheel_radius, max_wheel_speed):
 
 def euler_step(x, y, theta, speed, omega, dt):
     """Pose update eq. (2) as a forward-Euler step of ``dt`` s."""
+    return euler_step_cs(x, y, theta, jnp.cos(theta), jnp.sin(theta), speed, omega, dt)
+
+
+def euler_step_cs(x, y, theta, cos_theta, sin_theta, speed, omega, dt):
+    """``euler_step`` with the heading's cosine and sine already computed."""
     return (
-        x + speed * jnp.cos(theta) * dt,
-        y + speed * jnp.sin(theta) * dt,
+        x + speed * cos_theta * dt,
+        y + speed * sin_theta * dt,
         theta + omega * dt,
     )

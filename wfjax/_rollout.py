@@ -20,6 +20,7 @@ Invalid gains (NaN, inf) score the worst fitness; no NaN leaves.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -127,8 +128,19 @@ class _Carry(NamedTuple):
 
 
 def sim_params(cfg, dtype=jnp.float32) -> tuple[SimParams, RolloutStatic]:
-    """Build the traced parameters and static sizes of a ``TuneConfig``."""
-    geo = cfg.geometry
+    """Build the traced parameters and static sizes of a ``TuneConfig``.
+
+    Cached on the simulator's sections, so that the optimiser fields (seed, ...) do not
+    rebuild them and repeated ``evaluate`` calls cost no host work.
+    """
+    return _sim_params(
+        cfg.course, cfg.robot, cfg.sensor, cfg.controller, cfg.simulation, jnp.dtype(dtype).name
+    )
+
+
+@functools.lru_cache(maxsize=32)
+def _sim_params(course, robot, sensor, controller, simulation, dtype):
+    geo = course.geometry(controller.setpoint)
     walls = np.asarray(geo.walls, dtype=np.float64)
     vec = walls[:, 1] - walls[:, 0]
     length = np.linalg.norm(vec, axis=-1)
@@ -137,7 +149,7 @@ def sim_params(cfg, dtype=jnp.float32) -> tuple[SimParams, RolloutStatic]:
     arc = np.zeros(len(walls))
     arc[geo.followed] = np.concatenate([[0.0], np.cumsum(length[geo.followed])[:-1]])
     loop = float(length[geo.followed].sum()) if geo.closed else 0.0
-    r, s, c, m = cfg.robot, cfg.sensor, cfg.controller, cfg.simulation
+    r, s, c, m = robot, sensor, controller, simulation
 
     def arr(v):
         return jnp.asarray(v, dtype=dtype)
@@ -187,7 +199,7 @@ def worst_step_cost(p: SimParams, static: RolloutStatic):
 
 
 def _arc_position(distance, along, p: SimParams):
-    """Arc length of the closest point on the followed wall, cm."""
+    """Arc length of the closest point on the followed wall, cm (``distance`` may be squared)."""
     masked = jnp.where(p.followed > 0, distance, jnp.inf)
     nearest = jax.nn.one_hot(jnp.argmin(masked), masked.shape[0], dtype=distance.dtype)
     return jnp.sum(nearest * (p.wall_arc + along * p.wall_len))
@@ -218,15 +230,20 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
     crash_cost = p.crash_weight * c_worst
     x0, y0, theta0 = p.start[0], p.start[1], p.start[2]
 
-    def sense(x, y, theta, t):
-        ranges = _sensor.cast_rays(x, y, theta, p.ray_angles, p.wall_start, p.wall_vec, p.max_range)
+    ray_cos, ray_sin = jnp.cos(p.ray_angles), jnp.sin(p.ray_angles)
+
+    def sense(x, y, cos_heading, sin_heading, t):
+        # Rotate the mount directions by the heading: two trig calls per step, not 2 per ray.
+        dir_x = cos_heading * ray_cos - sin_heading * ray_sin
+        dir_y = sin_heading * ray_cos + cos_heading * ray_sin
+        ranges = _sensor.cast_ray_directions(x, y, dir_x, dir_y, p.wall_start, p.wall_vec, p.max_range)
         if static.noisy:
             noise = jax.random.normal(jax.random.fold_in(key, t), ranges.shape, dtype)
             ranges = jnp.clip(ranges + p.noise_std * noise, 0.0, p.max_range)
         return ranges
 
-    dist0, along0 = _sensor.wall_distances(x0, y0, p.wall_start, p.wall_vec, p.wall_inv_len2)
-    error0 = jnp.min(sense(x0, y0, theta0, 0)) - p.setpoint
+    dist0, along0 = _sensor.wall_distances_squared(x0, y0, p.wall_start, p.wall_vec, p.wall_inv_len2)
+    error0 = jnp.min(sense(x0, y0, jnp.cos(theta0), jnp.sin(theta0), 0)) - p.setpoint
     zero = jnp.zeros((), dtype)
     carry0 = _Carry(
         x0,
@@ -244,12 +261,15 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
     )
 
     def step(carry: _Carry, t):
-        distance, along = _sensor.wall_distances(carry.x, carry.y, p.wall_start, p.wall_vec, p.wall_inv_len2)
-        wall_distance = jnp.min(distance)
+        distance_sq, along = _sensor.wall_distances_squared(
+            carry.x, carry.y, p.wall_start, p.wall_vec, p.wall_inv_len2
+        )
+        wall_distance = jnp.sqrt(jnp.min(distance_sq))
         alive = carry.alive & (wall_distance > p.body_radius)
-        arc = _arc_position(distance, along, p)
+        arc = _arc_position(distance_sq, along, p)
         progress = carry.progress + jnp.where(alive, _unwrap(arc - carry.arc, p.loop_length), 0.0)
-        ranges = sense(carry.x, carry.y, carry.theta, t)
+        cos_heading, sin_heading = jnp.cos(carry.theta), jnp.sin(carry.theta)
+        ranges = sense(carry.x, carry.y, cos_heading, sin_heading, t)
         error = jnp.min(ranges) - p.setpoint
         pid, u = _controller.pid_step(
             carry.pid, error, gains, p.dt, p.integral_limit, p.output_limit, p.derivative_filter
@@ -258,7 +278,9 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
         speed, omega = _robot.saturate(p.speed, -u, p.wheel_base, p.wheel_radius, p.max_wheel_speed)
         speed = jnp.where(alive, speed, 0.0)
         omega = jnp.where(alive, omega, 0.0)
-        x, y, theta = _robot.euler_step(carry.x, carry.y, carry.theta, speed, omega, p.dt)
+        x, y, theta = _robot.euler_step_cs(
+            carry.x, carry.y, carry.theta, cos_heading, sin_heading, speed, omega, p.dt
+        )
         time = t.astype(dtype) * p.dt
         step_cost = _step_cost(static.objective, error, time)
         live = alive.astype(dtype)

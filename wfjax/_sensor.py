@@ -32,23 +32,27 @@ def cast_rays(x, y, theta, ray_angles, wall_start, wall_vec, max_range):
         (including one lying along it) does not hit that wall.
     """
     phi = theta + ray_angles
-    dx = jnp.cos(phi)[:, None]
-    dy = jnp.sin(phi)[:, None]
+    return cast_ray_directions(x, y, jnp.cos(phi), jnp.sin(phi), wall_start, wall_vec, max_range)
+
+
+def cast_ray_directions(x, y, dir_x, dir_y, wall_start, wall_vec, max_range):
+    """``cast_rays`` for rays given by unit direction vectors (num_rays,) in world axes."""
+    dx, dy = dir_x[:, None], dir_y[:, None]
     sx, sy = wall_vec[None, :, 0], wall_vec[None, :, 1]
     wx = wall_start[None, :, 0] - x
     wy = wall_start[None, :, 1] - y
     denom = cross2(dx, dy, sx, sy)
     parallel = jnp.abs(denom) < _PARALLEL_EPS
-    safe = jnp.where(parallel, 1.0, denom)
-    t = cross2(wx, wy, sx, sy) / safe  # distance along the ray
-    u = cross2(wx, wy, dx, dy) / safe  # position along the wall, 0..1
+    inverse = 1.0 / jnp.where(parallel, 1.0, denom)
+    t = cross2(wx, wy, sx, sy) * inverse  # distance along the ray
+    u = cross2(wx, wy, dx, dy) * inverse  # position along the wall, 0..1
     hit = (~parallel) & (t >= 0.0) & (u >= 0.0) & (u <= 1.0)
     ranges = jnp.min(jnp.where(hit, t, jnp.inf), axis=-1)
     return jnp.minimum(ranges, max_range)
 
 
-def wall_distances(x, y, wall_start, wall_vec, wall_inv_len2):
-    """Distance from a point to every wall segment.
+def wall_distances_squared(x, y, wall_start, wall_vec, wall_inv_len2):
+    """Squared distance from a point to every wall segment.
 
     Args:
         x, y: () point, cm.
@@ -56,7 +60,7 @@ def wall_distances(x, y, wall_start, wall_vec, wall_inv_len2):
         wall_inv_len2: (num_walls,) 1 / |wall_vec|^2, 1/cm^2.
 
     Returns:
-        distance: (num_walls,) cm; along: (num_walls,) clamped position of the
+        distance_sq: (num_walls,) cm^2; along: (num_walls,) clamped position of the
         closest point along each wall, 0..1.
     """
     rx = x - wall_start[:, 0]
@@ -64,4 +68,10 @@ def wall_distances(x, y, wall_start, wall_vec, wall_inv_len2):
     along = jnp.clip((rx * wall_vec[:, 0] + ry * wall_vec[:, 1]) * wall_inv_len2, 0.0, 1.0)
     ex = rx - along * wall_vec[:, 0]
     ey = ry - along * wall_vec[:, 1]
-    return jnp.sqrt(ex * ex + ey * ey), along
+    return ex * ex + ey * ey, along
+
+
+def wall_distances(x, y, wall_start, wall_vec, wall_inv_len2):
+    """Like ``wall_distances_squared`` but the (num_walls,) distances in cm."""
+    distance_sq, along = wall_distances_squared(x, y, wall_start, wall_vec, wall_inv_len2)
+    return jnp.sqrt(distance_sq), along

@@ -8,9 +8,12 @@ ask -> score all candidates in one vmapped call -> tell, inside the compiled sca
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import functools
 import json
 import platform
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -20,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wfjax import _evaluate, _io, _rollout, optimizers
+from wfjax import _devices, _evaluate, _io, _rollout, optimizers
 from wfjax._config import TuneConfig
 
 
@@ -63,7 +66,7 @@ class _SimFitness(NamedTuple):
 
     def __call__(self, gains, args):
         params, key = args
-        return jax.vmap(lambda g: _rollout.rollout(g, params, self.static, key).fitness)(gains)
+        return _evaluate.batch_summaries(gains, params, self.static, key).fitness
 
 
 class _UserFitness(NamedTuple):
@@ -71,21 +74,29 @@ class _UserFitness(NamedTuple):
 
     def __call__(self, gains, args):
         del args
-        return self.fn(gains)
+        n = gains.shape[0]
+        padded = _devices.shard_candidates(_devices.pad_candidates(gains, _devices.padded_size(n)))
+        return self.fn(padded)[:n]
 
 
 def _generation(optimizer, fitness_fn, fitness_args, carry: _Carry, generation):
-    key = jax.random.fold_in(carry.key, generation)
-    gains, population = optimizer.ask(key, carry.opt_state)
-    fitness = optimizers.base.sanitize(jnp.asarray(fitness_fn(gains, fitness_args), jnp.float32))
-    opt_state = optimizer.tell(carry.opt_state, population, fitness)
-    k = jnp.argmin(fitness)
-    improved = fitness[k] < carry.best_fitness
-    best_gains = jnp.where(improved, gains[k], carry.best_gains)
-    best_fitness = jnp.where(improved, fitness[k], carry.best_fitness)
-    finite = jnp.isfinite(fitness)
-    mean = jnp.sum(jnp.where(finite, fitness, 0.0)) / jnp.maximum(jnp.sum(finite), 1)
-    record = (best_fitness, mean, fitness[k], best_gains)
+    """One generation of S colonies (carry batched over seeds): ask, score all S x N
+    candidates in one call, tell."""
+    keys = jax.vmap(jax.random.fold_in, (0, None))(carry.key, generation)
+    gains, population = jax.vmap(optimizer.ask)(keys, carry.opt_state)  # (S, N, 3)
+    seeds, n = gains.shape[0], gains.shape[1]
+    flat = jnp.asarray(fitness_fn(gains.reshape(seeds * n, 3), fitness_args), jnp.float32)
+    fitness = optimizers.base.sanitize(flat.reshape(seeds, n))
+    opt_state = jax.vmap(optimizer.tell)(carry.opt_state, population, fitness)
+    k = jnp.argmin(fitness, axis=1)
+    generation_best = jnp.take_along_axis(fitness, k[:, None], axis=1)[:, 0]
+    candidate = jnp.take_along_axis(gains, k[:, None, None], axis=1)[:, 0]
+    improved = generation_best < carry.best_fitness
+    best_gains = jnp.where(improved[:, None], candidate, carry.best_gains)
+    best_fitness = jnp.where(improved, generation_best, carry.best_fitness)
+    # The whole generation's fitness goes back to the host, which takes its mean: a sum
+    # inside would be split over devices and its rounding would depend on their number.
+    record = (best_fitness, fitness, best_gains)
     return _Carry(opt_state, best_gains, best_fitness, carry.key), record
 
 
@@ -114,22 +125,29 @@ def _compiled_chunk(carry, first, fitness_args, optimizer, fitness_fn, length):
     return executable, time.perf_counter() - start
 
 
-def _init_carry(optimizer, seed):
-    init_key, key = jax.random.split(jax.random.key(seed))
-    return _Carry(
-        opt_state=optimizer.init(init_key),
-        best_gains=jnp.zeros(3, jnp.float32),
-        best_fitness=jnp.asarray(jnp.inf, jnp.float32),
-        key=key,
-    )
+@functools.partial(jax.jit, static_argnames=("optimizer",))
+def _init_carry(optimizer, seeds):
+    """Carry of S colonies, one per seed; colony s depends on seeds[s] only (one compiled call)."""
+
+    def one(seed):
+        init_key, key = jax.random.split(jax.random.key(seed))
+        return _Carry(
+            opt_state=optimizer.init(init_key),
+            best_gains=jnp.zeros(3, jnp.float32),
+            best_fitness=jnp.asarray(jnp.inf, jnp.float32),
+            key=key,
+        )
+
+    return jax.vmap(one)(seeds)
 
 
 Progress = Callable[[int, int, float, float], None]
 
 
-def _run(cfg: TuneConfig, fitness_fn, fitness_args, progress: Progress | None):
+def _run(cfg: TuneConfig, seeds, fitness_fn, fitness_args, progress: Progress | None):
+    """Run S colonies in one compiled program; return carry and per-seed histories."""
     optimizer = optimizers.make(cfg)
-    carry = _init_carry(optimizer, cfg.seed)
+    carry = _init_carry(optimizer, np.asarray(seeds, np.uint32))
     records = []
     compile_s = run_s = 0.0
     done = 0
@@ -145,11 +163,23 @@ def _run(cfg: TuneConfig, fitness_fn, fitness_args, progress: Progress | None):
         records.append(record)
         done += length
         if progress is not None:
-            progress(done, cfg.generations, float(record[0][-1]), float(record[1][-1]))
-    best, mean, gen_best, gains = (np.concatenate(parts) for parts in zip(*records, strict=True))
-    history = History(best, mean, gen_best, gains)
+            best_now = float(np.min(record[0][-1]))
+            progress(done, cfg.generations, best_now, float(_finite_mean(record[1][-1])[0]))
+    best, fitness, gains = (np.concatenate(parts) for parts in zip(*records, strict=True))
+    histories = [
+        History(best[:, s], _finite_mean(fitness[:, s]), fitness[:, s].min(axis=1), gains[:, s])
+        for s in range(len(seeds))
+    ]
     timing = Timing(compile_s, run_s, 1000.0 * run_s / cfg.generations)
-    return carry, history, timing
+    return jax.device_get(carry), histories, timing
+
+
+def _finite_mean(fitness: np.ndarray) -> np.ndarray:
+    """(G, N) -> (G,) mean of each generation's finite values (float64; inf if none)."""
+    finite = np.isfinite(fitness)
+    total = np.where(finite, fitness, 0.0).astype(np.float64).sum(axis=1)
+    count = finite.sum(axis=1)
+    return np.where(count > 0, total / np.maximum(count, 1), np.inf)
 
 
 def _versions() -> dict:
@@ -238,9 +268,37 @@ class TuneResult:
         return cls.from_dict(data)
 
 
-def _result(cfg, carry, history, timing, fitness, summary) -> TuneResult:
-    gains = tuple(float(g) for g in np.asarray(carry.best_gains))
-    return TuneResult(gains, fitness, history, timing, cfg, summary, _versions())
+def _check_seeds(seeds) -> list[int]:
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise ValueError("seeds=[] is invalid: must hold at least one seed")
+    for seed in seeds:
+        if not 0 <= seed < 2**32:
+            raise ValueError(f"seed={seed} is invalid: must be an integer in [0, 2**32)")
+    return seeds
+
+
+def minimize_seeds(
+    fn: Callable, cfg: TuneConfig, seeds, progress: Progress | None = None
+) -> list[TuneResult]:
+    """``minimize`` for many seeds at once: all colonies in one compiled program."""
+    seeds = _check_seeds(seeds)
+    fitness_fn = _UserFitness(fn)
+    carry, histories, timing = _run(cfg, seeds, fitness_fn, (), progress)
+    best = jnp.asarray(carry.best_gains)
+    fitness = np.asarray(optimizers.base.sanitize(fitness_fn(best, ())))
+    return [
+        TuneResult(
+            tuple(float(g) for g in best[s]),
+            float(fitness[s]),
+            histories[s],
+            timing,
+            dataclasses.replace(cfg, seed=seed),
+            {},
+            _versions(),
+        )
+        for s, seed in enumerate(seeds)
+    ]
 
 
 def minimize(fn: Callable, cfg: TuneConfig | None = None, progress: Progress | None = None) -> TuneResult:
@@ -255,11 +313,54 @@ def minimize(fn: Callable, cfg: TuneConfig | None = None, progress: Progress | N
         progress: called after each chunk as ``progress(done, total, best, mean)``.
     """
     cfg = TuneConfig() if cfg is None else cfg
-    fitness_fn = _UserFitness(fn)
-    carry, history, timing = _run(cfg, fitness_fn, (), progress)
-    best = jnp.asarray(carry.best_gains)[None, :]
-    fitness = float(optimizers.base.sanitize(jnp.asarray(fn(jnp.concatenate([best, best])))[0]))
-    return _result(cfg, carry, history, timing, fitness, {})
+    return minimize_seeds(fn, cfg, [cfg.seed], progress)[0]
+
+
+def _warm_summaries(cfg, count):
+    with contextlib.suppress(Exception):  # any real error resurfaces in the main thread
+        _evaluate.summarize(np.zeros((count, 3), np.float32), cfg)
+
+
+def tune_seeds(
+    cfg: TuneConfig | None = None, seeds=(0,), progress: Progress | None = None
+) -> list[TuneResult]:
+    """Tune one colony per seed, all vmapped (and sharded) in one compiled program.
+
+    ``tune_seeds(cfg, [s])[0]`` equals ``tune(replace(cfg, seed=s))``: ``tune`` is this
+    with one seed. The timing of each result is that of the whole batch.
+
+    Args:
+        cfg: TuneConfig; its ``seed`` is replaced by each of ``seeds``.
+        seeds: integers in [0, 2**32).
+        progress: called after each chunk as ``progress(done, total, best, mean)``.
+    """
+    cfg = TuneConfig() if cfg is None else cfg
+    seeds = _check_seeds(seeds)
+    # Compile the final summary's program on the other core while the run compiles and runs.
+    warm_up = threading.Thread(target=_warm_summaries, args=(cfg, len(seeds)), daemon=True)
+    warm_up.start()
+    with _evaluate.precision_scope(cfg):
+        params, static = _rollout.sim_params(cfg, dtype=cfg.simulation.precision)
+        key = jax.random.key(cfg.sensor.noise_seed)  # common to all seeds and candidates
+        carry, histories, timing = _run(cfg, seeds, _SimFitness(static), (params, key), progress)
+    warm_up.join()
+    summaries = _evaluate.summarize(np.asarray(carry.best_gains), cfg)
+    results = []
+    for s, seed in enumerate(seeds):
+        summary = {k: np.asarray(v)[s].item() for k, v in summaries._asdict().items()}
+        gains = tuple(float(g) for g in np.asarray(carry.best_gains[s]))
+        results.append(
+            TuneResult(
+                gains,
+                summary["fitness"],
+                histories[s],
+                timing,
+                dataclasses.replace(cfg, seed=seed),
+                summary,
+                _versions(),
+            )
+        )
+    return results
 
 
 def tune(cfg: TuneConfig | None = None, progress: Progress | None = None) -> TuneResult:
@@ -273,10 +374,4 @@ def tune(cfg: TuneConfig | None = None, progress: Progress | None = None) -> Tun
         TuneResult; ``result.fitness == evaluate(result.gains, cfg)[0]``.
     """
     cfg = TuneConfig() if cfg is None else cfg
-    with _evaluate.precision_scope(cfg):
-        params, static = _rollout.sim_params(cfg, dtype=cfg.simulation.precision)
-        key = jax.random.key(cfg.seed)
-        carry, history, timing = _run(cfg, _SimFitness(static), (params, key), progress)
-    summary = _evaluate.summarize(np.asarray(carry.best_gains), cfg)
-    summary = {k: np.asarray(v)[0].item() for k, v in summary._asdict().items()}
-    return _result(cfg, carry, history, timing, summary["fitness"], summary)
+    return tune_seeds(cfg, [cfg.seed], progress)[0]

@@ -217,6 +217,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from wfjax import _devices
+
+    _devices.use_cpu_cores(warn=False)  # before JAX starts: every core becomes a device
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)

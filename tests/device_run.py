@@ -1,0 +1,38 @@
+"""Helper for test_devices.py: run with N devices, print results as JSON.
+
+Usage: python device_run.py N
+"""
+
+import json
+import sys
+
+import jax
+
+jax.config.update("jax_num_cpu_devices", int(sys.argv[1]))
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import wfjax  # noqa: E402
+
+
+def run() -> dict:
+    cfg = wfjax.TuneConfig(generations=12, chunk=6)
+    gains = np.random.default_rng(0).uniform(0, 1, (37, 3)).astype(np.float32)
+    out = {"devices": wfjax.device_count(), "evaluate": np.asarray(wfjax.evaluate(gains, cfg)).tolist()}
+    out["single"] = float(wfjax.evaluate(gains[5], cfg)[0])
+    for name in ("aca", "ga"):
+        r = wfjax.tune(wfjax.TuneConfig(optimizer=name, generations=12, chunk=6, population=21))
+        out[name] = {
+            "gains": list(r.gains),
+            "best": r.history.best_fitness.tolist(),
+            "mean": r.history.mean_fitness.tolist(),
+        }
+    target = jnp.array([0.2, 0.4, 0.6])
+    r = wfjax.minimize(lambda g: jnp.sum((g - target) ** 2, axis=1), cfg)
+    out["minimize"] = {"gains": list(r.gains), "fitness": r.fitness}
+    return out
+
+
+if __name__ == "__main__":
+    print(json.dumps(run()))

@@ -1,0 +1,52 @@
+"""Results do not depend on the device count; many colonies in one call equal single runs."""
+
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import chex
+import numpy as np
+import pytest
+
+import wfjax
+
+HELPER = Path(__file__).with_name("device_run.py")
+
+
+def run_with_devices(count: int) -> dict:
+    proc = subprocess.run(
+        [sys.executable, str(HELPER), str(count)], capture_output=True, text=True, check=True
+    )
+    return json.loads(proc.stdout)
+
+
+def test_identical_results_on_one_and_two_devices():
+    one, two = run_with_devices(1), run_with_devices(2)
+    assert (one.pop("devices"), two.pop("devices")) == (1, 2)
+    assert one == two  # evaluate, tune (ACA, GA: gains, best and mean per generation), minimize
+
+
+def test_tune_seeds_equals_tune_for_each_seed():
+    cfg = wfjax.TuneConfig(generations=15, chunk=5)
+    many = wfjax.tune_seeds(cfg, [3, 8, 21])
+    assert [r.seed for r in many] == [3, 8, 21]
+    for result in many:
+        single = wfjax.tune(dataclasses.replace(cfg, seed=result.seed))
+        assert result.gains == single.gains and result.fitness == single.fitness
+        chex.assert_trees_all_equal(result.history, single.history)
+    assert len({r.gains for r in many}) == 3
+
+
+def test_tune_seeds_checks_its_seeds():
+    with pytest.raises(ValueError, match=r"seeds=\[\] is invalid"):
+        wfjax.tune_seeds(wfjax.TuneConfig(), [])
+    with pytest.raises(ValueError, match="seed=-1 is invalid"):
+        wfjax.tune_seeds(wfjax.TuneConfig(), [-1])
+
+
+def test_use_cpu_cores_after_start_warns_and_keeps_devices():
+    wfjax.evaluate(np.zeros(3), wfjax.TuneConfig())  # JAX has started
+    with pytest.warns(UserWarning, match="already started"):
+        assert wfjax.use_cpu_cores(2) == wfjax.device_count()
