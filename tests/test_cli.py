@@ -26,6 +26,7 @@ def test_tune_writes_result_and_figures_and_refuses_to_overwrite(tmp_path, capsy
     result = wfjax.TuneResult.from_json(out_dir / "result.json")
     assert result.seed == 2 and result.config.generations == 4
     assert not list(out_dir.glob(".*.tmp"))  # temporary files were renamed away
+    assert (out_dir / "result.json").stat().st_mode & 0o044  # readable by others, not 0600
     before = (out_dir / "result.json").read_text()
     code, out, err = run(capsys, "tune", "--generations", "4", "--out", str(out_dir))
     assert code == 2
@@ -77,7 +78,7 @@ def test_config_errors_exit_2_with_one_line(tmp_path, capsys, toml, message):
     "argv,message",
     [
         (["tune", "--config", "missing.toml"], "config file not found: missing.toml"),
-        (["tune", "--optimizer", "pso"], "optimizer='pso' is invalid: must be one of ('aca', 'ga')"),
+        (["tune", "--optimizer", "pso"], "optimizer='pso' is invalid: must be one of ('aca', 'acor', 'ga')"),
         (["tune", "--seed", "abc"], "argument --seed: invalid int value: 'abc'"),
         (["tune", "--generations", "-5"], "generations=-5 is invalid"),
         (["tune", "--bogus"], "unrecognized arguments: --bogus"),
@@ -107,4 +108,6 @@ def test_python_dash_m_entry_point(tmp_path):
         cwd=tmp_path,
     )
     assert proc.returncode == 2
-    assert proc.stderr.strip() == ("wfjax: error: optimizer='nope' is invalid: must be one of ('aca', 'ga')")
+    assert proc.stderr.strip() == (
+        "wfjax: error: optimizer='nope' is invalid: must be one of ('aca', 'acor', 'ga')"
+    )

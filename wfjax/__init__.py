@@ -2,6 +2,7 @@
 
 from wfjax._config import (
     ACAConfig,
+    ACORConfig,
     ControllerConfig,
     CourseConfig,
     EncodingConfig,
@@ -12,7 +13,7 @@ from wfjax._config import (
     TuneConfig,
     load_config,
 )
-from wfjax._devices import device_count, use_cpu_cores
+from wfjax._devices import device_count, enable_compilation_cache, use_cpu_cores
 from wfjax._evaluate import Trajectory, evaluate, lap_length, simulate, summarize
 from wfjax._tune import History, Timing, TuneResult, minimize, minimize_seeds, tune, tune_seeds
 
@@ -20,6 +21,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "ACAConfig",
+    "ACORConfig",
     "ControllerConfig",
     "CourseConfig",
     "EncodingConfig",
@@ -33,6 +35,7 @@ __all__ = [
     "TuneConfig",
     "TuneResult",
     "device_count",
+    "enable_compilation_cache",
     "evaluate",
     "lap_length",
     "load_config",

@@ -391,6 +391,23 @@ class GAConfig:
         _number("ga.mutation_scale", self.mutation_scale, 0.0, low_open=True)
 
 
+@dataclass(frozen=True)
+class ACORConfig:
+    """ACOR (Socha and Dorigo 2008): ``archive_size`` k, locality ``q``, spread ``xi``, and
+    whether the guiding solution is picked per ``ant`` (default) or per ``dimension``."""
+
+    archive_size: int = 50
+    q: float = 1e-4
+    xi: float = 0.85
+    guide: str = "ant"
+
+    def __post_init__(self):
+        _integer("acor.archive_size", self.archive_size, 2)
+        _number("acor.q", self.q, 0.0, low_open=True)
+        _number("acor.xi", self.xi, 0.0, low_open=True)
+        _choice("acor.guide", self.guide, ("ant", "dimension"))
+
+
 # --------------------------------------------------------------------------- top level
 _SECTIONS = {
     "course": CourseConfig,
@@ -401,12 +418,13 @@ _SECTIONS = {
     "encoding": EncodingConfig,
     "aca": ACAConfig,
     "ga": GAConfig,
+    "acor": ACORConfig,
 }
 
 
 @dataclass(frozen=True)
 class TuneConfig:
-    """Everything a tuning run needs. Top-level fields: ``optimizer`` (``aca`` or ``ga``),
+    """Everything a tuning run needs. Top-level fields: ``optimizer`` (``aca``, ``ga`` or ``acor``),
     ``seed``, ``population`` (ants or individuals per generation), ``generations``,
     ``chunk`` (generations per compiled call, for progress; does not change results)."""
 
@@ -423,6 +441,7 @@ class TuneConfig:
     encoding: EncodingConfig = field(default_factory=EncodingConfig)
     aca: ACAConfig = field(default_factory=ACAConfig)
     ga: GAConfig = field(default_factory=GAConfig)
+    acor: ACORConfig = field(default_factory=ACORConfig)
 
     def __post_init__(self):
         from wfjax.optimizers import registered

@@ -61,6 +61,16 @@ def pad_candidates(x: jax.Array, n_padded: int) -> jax.Array:
     return jnp.concatenate([x, jnp.broadcast_to(x[-1:], (n_padded - n, *x.shape[1:]))])
 
 
+def replicate(tree):
+    """Place a pytree of arrays on every local device (once), so that compiled calls that
+    take it do not copy it between devices on every call."""
+    devices = jax.local_devices()
+    if len(devices) == 1:
+        return tree
+    sharding = NamedSharding(Mesh(np.asarray(devices), (AXIS,)), PartitionSpec())
+    return jax.device_put(tree, sharding)
+
+
 def shard_candidates(x: jax.Array) -> jax.Array:
     """Constrain the leading (candidate) axis to be split over all local devices."""
     devices = jax.local_devices()
@@ -69,3 +79,16 @@ def shard_candidates(x: jax.Array) -> jax.Array:
     mesh = Mesh(np.asarray(devices), (AXIS,))
     spec = PartitionSpec(AXIS, *([None] * (x.ndim - 1)))
     return jax.lax.with_sharding_constraint(x, NamedSharding(mesh, spec))
+
+
+def enable_compilation_cache(directory) -> None:
+    """Opt in to JAX's persistent compilation cache in ``directory``.
+
+    Later processes that compile the same programs (same config shapes, same JAX) load
+    them from disk instead of compiling: ``TuneResult.timing.compile_s`` shows the saving.
+    The command line does this when ``WFJAX_COMPILATION_CACHE`` names a folder.
+    """
+    os.makedirs(directory, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(directory))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)

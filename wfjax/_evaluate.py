@@ -54,9 +54,14 @@ def precision_scope(cfg: TuneConfig):
     return jax.enable_x64(cfg.simulation.precision == "float64")
 
 
+@functools.lru_cache(maxsize=16)
+def _default_key(seed: int, x64: bool):
+    return _devices.replicate(jax.random.key(seed))
+
+
 def _noise_key(cfg: TuneConfig, key):
     if key is None:
-        key = jax.random.key(cfg.sensor.noise_seed)
+        key = _default_key(cfg.sensor.noise_seed, jax.config.jax_enable_x64)
     return key
 
 

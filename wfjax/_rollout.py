@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wfjax import _controller, _robot, _sensor
+from wfjax import _controller, _devices, _robot, _sensor
 
 
 class SimParams(NamedTuple):
@@ -180,7 +180,7 @@ def _sim_params(course, robot, sensor, controller, simulation, dtype):
         stall_weight=arr(m.stall_weight),
         min_progress=arr(m.min_progress),
     )
-    return params, RolloutStatic(m.steps, m.objective, s.noise_std > 0)
+    return _devices.replicate(params), RolloutStatic(m.steps, m.objective, s.noise_std > 0)
 
 
 def _step_cost(objective, error, time):

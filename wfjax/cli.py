@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 from pathlib import Path
 
@@ -151,20 +152,12 @@ def comparison_table(results) -> str:
     row(f"fitness ({results[0].config.simulation.objective})", [f"{r.fitness:.4f}" for r in results])
     row("true-distance MSE (cm^2)", [f"{r.summary['true_mse']:.3f}" for r in results])
     row("run", [describe_run(r.summary, r.config) for r in results])
+    from wfjax._reproduce import first_within
+
     row("generation within 1% of final best", [str(first_within(r.history.best_fitness)) for r in results])
     row("ms per generation", [f"{r.timing.ms_per_generation:.2f}" for r in results])
     row("compile (s)", [f"{r.timing.compile_s:.2f}" for r in results])
     return "\n".join(rows)
-
-
-def first_within(best_so_far, tolerance=0.01) -> int:
-    """1-based generation at which best-so-far first comes within ``tolerance`` of its final value."""
-    import numpy as np
-
-    best = np.asarray(best_so_far)
-    final = best[-1]
-    close = np.abs(best - final) <= tolerance * abs(final)
-    return int(np.argmax(close)) + 1
 
 
 def cmd_simulate(args) -> int:
@@ -189,6 +182,36 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_reproduce(args) -> int:
+    from wfjax import _reproduce
+
+    cfg = _load_only(args)
+    out = Path(args.out)
+    _prepare_out(out, args.force, _reproduce.REPORT_FILES)
+    if args.seeds < 2:
+        raise UsageError(f"--seeds {args.seeds} is invalid: must be at least 2")
+    command = "wfjax reproduce" + "".join(
+        f" --{k} {getattr(args, k)}" for k in ("seeds", "generations") if getattr(args, k) != _DEFAULTS[k]
+    )
+    result = _reproduce.reproduce(args.seeds, args.generations, cfg, progress=_progress("seeds"))
+    _reproduce.write_report(result, out, command)
+    for c in result["claims"]:
+        print(
+            f"{'holds ' if c['holds'] else 'fails '} {c['claim']}: ACA {c['aca'][0]:.4g}, GA {c['ga'][0]:.4g}"
+        )
+    print(f"wrote {', '.join(str(out / n) for n in _reproduce.REPORT_FILES)}")
+    return 0
+
+
+_DEFAULTS = {"seeds": 30, "generations": 300}
+
+
+def _load_only(args):
+    import wfjax
+
+    return wfjax.load_config(args.config) if args.config else wfjax.TuneConfig()
+
+
 def _common(p, out_default="wfjax-out"):
     p.add_argument("--config", help="TOML file mirroring TuneConfig (see README)")
     p.add_argument("--out", default=out_default, help=f"output folder (default: {out_default})")
@@ -209,6 +232,11 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--seed", type=int)
     compare.add_argument("--generations", type=int)
     compare.set_defaults(func=cmd_compare)
+    rep = sub.add_parser("reproduce", help="ACA vs GA over many seeds: which of the paper's claims hold")
+    _common(rep, "wfjax-reproduce")  # `--out docs` writes docs/reproduction.md
+    rep.add_argument("--seeds", type=int, default=_DEFAULTS["seeds"], help="number of seeds (default 30)")
+    rep.add_argument("--generations", type=int, default=_DEFAULTS["generations"])
+    rep.set_defaults(func=cmd_reproduce)
     sim = sub.add_parser("simulate", help="simulate one gain set and draw its path")
     _common(sim)
     sim.add_argument("--gains", type=float, nargs=3, default=(0.3, 0.0, 0.3), metavar=("KP", "KI", "KD"))
@@ -220,6 +248,8 @@ def main(argv=None) -> int:
     from wfjax import _devices
 
     _devices.use_cpu_cores(warn=False)  # before JAX starts: every core becomes a device
+    if os.environ.get("WFJAX_COMPILATION_CACHE"):
+        _devices.enable_compilation_cache(os.environ["WFJAX_COMPILATION_CACHE"])
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)

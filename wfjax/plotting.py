@@ -119,3 +119,29 @@ def save(ax_or_fig, path):
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=120, format=str(path).rsplit(".", 1)[-1])
     plt.close(fig)
+
+
+def plot_convergence_bands(curves: dict, labels: dict | None = None, ax=None, title=None, log=True):
+    """Median (line) and inter-quartile band (shaded) of best-so-far fitness over seeds.
+
+    Args:
+        curves: name -> (seeds, generations) best-so-far fitness.
+        labels: name -> legend label.
+    """
+    ax = _axes(ax, (7, 4))
+    labels = labels or {}
+    for name, values in curves.items():
+        values = np.asarray(values, dtype=np.float64)
+        gen = np.arange(1, values.shape[1] + 1)
+        q25, q50, q75 = np.percentile(values, [25, 50, 75], axis=0)
+        (line,) = ax.plot(gen, q50, linewidth=2, label=f"{labels.get(name, name)} median")
+        ax.fill_between(
+            gen, q25, q75, color=line.get_color(), alpha=0.25, label=f"{labels.get(name, name)} 25-75%"
+        )
+    if log:
+        ax.set_yscale("log")
+    ax.set_xlabel("generation")
+    ax.set_ylabel("best-so-far fitness")
+    ax.set_title(title or f"Convergence over {values.shape[0]} seeds")
+    ax.legend(fontsize=8)
+    return ax

@@ -1,0 +1,338 @@
+"""Time per generation: wfjax's ACA and GA against numba, NumPy, a Python loop and the paper.
+
+    python benchmarks/generation_time.py [--quick] [--json PATH]
+
+Everything is measured in one run on this machine, on the default configuration (50
+candidates, the default L-shaped room, 800 steps). Steady-state times are medians of
+repeated runs after a warm-up; compile times are reported apart. ``--quick`` uses fewer
+repeats, seeds and sizes. Needs the ``bench`` extra (numba).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import wfjax
+
+DEVICES = wfjax.use_cpu_cores()  # before JAX starts: one device per core
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent))
+import peers  # noqa: E402
+
+from wfjax import _evaluate, _rollout, reference  # noqa: E402
+
+# The paper (Results, last paragraph): "Elapsed time for each generation is 5.375713 second for
+# ACA-based Controller and 60.441706 second for GA-based PID Controller", MATLAB on a 2.3 GHz
+# dual-core Intel Core i5 with 8 GB 2133 MHz LPDDR3.
+PAPER_ACA_MS = 5375.713
+PAPER_GA_MS = 60441.706
+
+
+def median_ms(fn, repeats, warmup=1):
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return 1000.0 * float(np.median(times))
+
+
+def cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def wfjax_generation_ms(cfg, repeats, per_chunk=10):
+    """Median ms per generation of a full ask/evaluate/tell loop, after a warm-up chunk."""
+    stamps = []
+    run_cfg = dataclasses.replace(cfg, generations=per_chunk * (repeats + 1), chunk=per_chunk)
+    result = wfjax.tune(run_cfg, progress=lambda *a: stamps.append(time.perf_counter()))
+    chunk_s = np.diff(stamps)  # the first chunk (compile) has no predecessor: dropped
+    return 1000.0 * float(np.median(chunk_s)) / per_chunk, result
+
+
+def tune_wall_s(cfg):
+    start = time.perf_counter()
+    result = wfjax.tune(cfg)
+    return time.perf_counter() - start, result
+
+
+def reference_check(cfg, quick):
+    """Fitness of every peer against wfjax's on gains where chaos cannot amplify rounding."""
+    rng = np.random.default_rng(0)
+    pool = np.concatenate(
+        [[[0.3, 0.0, 0.3], [0.5, 0.05, 0.4], [0.2, 0.0, 0.3]], rng.uniform(0.1, 0.9, (40, 3))]
+    ).astype(np.float32)
+    cfg64 = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, precision="float64"))
+    s32 = wfjax.summarize(pool, cfg)
+    f64 = np.asarray(wfjax.evaluate(pool.astype(np.float64), cfg64))
+    f32 = np.asarray(s32.fitness, np.float64)
+    calm = (np.abs(f32 - f64) / f64 < 1e-4) & ~np.asarray(s32.crashed)
+    gains = pool[calm][: 3 if quick else 6]
+    want = f32[calm][: len(gains)]
+    params64 = peers.flat_params(cfg, np.float64)
+    got = {
+        "numba": peers.numba_fitness(gains, params64),
+        "numpy": peers.numpy_fitness(gains, params64),
+        "python": np.array([reference.rollout(g, cfg)["fitness"] for g in gains[:2]]),
+    }
+    rel = {k: float(np.max(np.abs(v - want[: len(v)]) / want[: len(v)])) for k, v in got.items()}
+    # On all gains, float64 peers against wfjax in float64: chaotic runs (high gains that
+    # chatter at corners) amplify even last-bit differences of cos/sin, so the median is the
+    # meaningful number here.
+    all64 = np.concatenate(
+        [
+            np.abs(peers.numba_fitness(pool, params64) - f64) / f64,
+            np.abs(peers.numpy_fitness(pool, params64) - f64) / f64,
+        ]
+    )
+    return {
+        "gains_checked": len(gains),
+        "reference_rel_diff": rel,
+        "reference_max_rel_diff": max(rel.values()),
+        "float64_reference_median_rel_diff": float(np.median(all64)),
+        "float64_reference_within_1e-6": float(np.mean(all64 < 1e-6)),
+        "float32_vs_float64_median_rel_diff": float(np.median(np.abs(f32 - f64) / f64)),
+    }
+
+
+def time_to_target(cfg, seeds, aca_ms, ga_ms):
+    """Run time (compile apart) for the ACA and the GA to reach a common target fitness:
+    generations to the target (median over the seeds that reach it) x ms per generation."""
+    aca = wfjax.tune_seeds(dataclasses.replace(cfg, optimizer="aca"), seeds)
+    ga = wfjax.tune_seeds(dataclasses.replace(cfg, optimizer="ga"), seeds)
+    # A target that at least half the runs of each optimiser reach: the worse of the two
+    # median final fitness values (the GA's, when the GA ends better).
+    target = max(float(np.median([r.history.best_fitness[-1] for r in results])) for results in (aca, ga))
+
+    def first_reach(result):
+        hit = np.nonzero(result.history.best_fitness <= target)[0]
+        return int(hit[0]) + 1 if hit.size else None
+
+    out = {"target_fitness": target, "seeds": len(seeds)}
+    for name, results, ms in (("aca", aca, aca_ms), ("ga", ga, ga_ms)):
+        gens = [first_reach(r) for r in results]
+        reached = [g for g in gens if g is not None]
+        out[name] = {
+            "reached": f"{len(reached)}/{len(gens)}",
+            "median_generations": float(np.median(reached)) if reached else float("inf"),
+            "median_seconds": float(np.median(reached)) * ms / 1000.0 if reached else float("inf"),
+            "median_final_fitness": float(np.median([r.history.best_fitness[-1] for r in results])),
+        }
+    return out
+
+
+def regular_room(sides, radius=150.0):
+    angles = np.linspace(0, 2 * np.pi, sides, endpoint=False)
+    return tuple((float(radius * np.cos(a)), float(radius * np.sin(a))) for a in angles)
+
+
+def evaluate_ms(cfg, population, repeats):
+    gains = np.random.default_rng(0).uniform(0, 1, (population, 3)).astype(np.float32)
+    params, static = _rollout.sim_params(cfg)
+    key = jax.random.key(0)
+    fn = lambda: _evaluate._summaries(jnp.asarray(gains), params, static, key).fitness.block_until_ready()  # noqa: E731
+    return median_ms(fn, repeats)
+
+
+def fitness_path_temp_bytes(cfg, population=50, record=False):
+    params, static = _rollout.sim_params(cfg)
+    gains = jnp.zeros((population, 3), jnp.float32)
+    if record:
+        fn = jax.jit(lambda g: jax.vmap(lambda x: _rollout.rollout(x, params, static, record=True))(g))
+    else:
+        fn = jax.jit(lambda g: _evaluate.batch_summaries(g, params, static, jax.random.key(0)).fitness)
+    analysis = fn.lower(gains).compile().memory_analysis()
+    return int(analysis.temp_size_in_bytes + analysis.output_size_in_bytes)
+
+
+def scaling(cfg, quick, repeats):
+    pops = [50, 200, 800, 3200] if quick else [50, 100, 200, 400, 800, 1600, 3200]
+    steps = [200, 800, 3200] if quick else [200, 400, 800, 1600, 3200]
+    sides = [4, 16, 64] if quick else [4, 8, 16, 32, 64]
+    table = {"population": [], "steps": [], "walls": []}
+    for n in pops:
+        table["population"].append({"population": n, "ms": evaluate_ms(cfg, n, max(3, repeats // 4))})
+    for t in steps:
+        c = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, steps=t))
+        table["steps"].append(
+            {
+                "steps": t,
+                "ms": evaluate_ms(c, 50, max(3, repeats // 4)),
+                "fitness_path_bytes": fitness_path_temp_bytes(c),
+                "trajectory_path_bytes": fitness_path_temp_bytes(c, record=True),
+            }
+        )
+    for k in sides:
+        c = dataclasses.replace(cfg, course=wfjax.CourseConfig(preset="custom", polygon=regular_room(k)))
+        table["walls"].append({"walls": k, "ms": evaluate_ms(c, 50, max(3, repeats // 4))})
+    return table
+
+
+def compilation_cache_check():
+    """Compile seconds of the same short tune in two fresh processes sharing a cache."""
+    code = (
+        "import wfjax, json, sys; wfjax.enable_compilation_cache(sys.argv[1]); "
+        "r = wfjax.tune(wfjax.TuneConfig(generations=50)); print(json.dumps(r.timing.compile_s))"
+    )
+    with tempfile.TemporaryDirectory() as cache:
+        runs = [
+            float(
+                subprocess.run(
+                    [sys.executable, "-c", code, cache], capture_output=True, text=True, check=True
+                ).stdout
+            )
+            for _ in range(2)
+        ]
+    return {"cold_compile_s": runs[0], "warm_compile_s": runs[1]}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repeats, seeds and sizes")
+    parser.add_argument("--json", type=Path, help="also write the numbers to this JSON file")
+    args = parser.parse_args(argv)
+    repeats = 20 if args.quick else 40
+    cfg = wfjax.TuneConfig()
+    out = {
+        "devices": DEVICES,
+        "device_kind": jax.devices()[0].device_kind,
+        "cpu": cpu_name(),
+        "cores": os.cpu_count(),
+        "jax_version": jax.__version__,
+        "quick": args.quick,
+    }
+
+    # 1. The whole default run, compile included (first thing: nothing is compiled yet).
+    wall, result = tune_wall_s(cfg)
+    out["tune_default_wall_s"] = wall
+    out["aca_compile_s"] = result.timing.compile_s
+    seeds = list(range(5 if args.quick else 30))
+    start = time.perf_counter()
+    wfjax.tune_seeds(cfg, seeds)
+    out["tune_seeds_wall_s"] = time.perf_counter() - start
+    out["tune_seeds_count"] = len(seeds)
+
+    # 2. Steady state per generation.
+    out["aca_ms_per_generation"], _ = wfjax_generation_ms(cfg, repeats)
+    ga_cfg = dataclasses.replace(cfg, optimizer="ga")
+    out["ga_compile_s"] = wfjax.tune(dataclasses.replace(ga_cfg, generations=1)).timing.compile_s
+    out["ga_ms_per_generation"], _ = wfjax_generation_ms(ga_cfg, repeats)
+
+    # 3. Scaling, time to a common target and the compilation cache: all wfjax, measured
+    # before any peer runs (numba's worker threads must not share the cores with XLA's).
+    out["scaling"] = scaling(cfg, args.quick, repeats)
+    out["time_to_target"] = time_to_target(
+        cfg, list(range(3 if args.quick else 10)), out["aca_ms_per_generation"], out["ga_ms_per_generation"]
+    )
+    out["compilation_cache"] = compilation_cache_check()
+
+    # 4. The peers, and a check that they all compute the same simulation.
+    gains = np.random.default_rng(1).uniform(0, 1, (cfg.population, 3))
+    timings = {}
+    for name, dtype in (("float64", np.float64), ("float32", np.float32)):
+        params = peers.flat_params(cfg, dtype)
+        start = time.perf_counter()
+        peers.numba_fitness(gains, params)
+        timings[f"numba_{name}_first_call_s"] = time.perf_counter() - start
+        timings[f"numba_{name}_ms"] = median_ms(lambda p=params: peers.numba_fitness(gains, p), repeats)
+    out.update(timings)
+    out["numba_ms_per_generation"] = min(timings["numba_float64_ms"], timings["numba_float32_ms"])
+    params64 = peers.flat_params(cfg)
+    out["numpy_ms_per_generation"] = median_ms(lambda: peers.numpy_fitness(gains, params64), 3)
+    sample = 1 if args.quick else 3
+    per_candidate = median_ms(lambda: [reference.rollout(g, cfg) for g in gains[:sample]], 1, warmup=0)
+    out["python_ms_per_generation"] = per_candidate / sample * cfg.population
+    out["python_candidates_timed"] = sample
+    out["paper_aca_ms_per_generation"] = PAPER_ACA_MS
+    out["paper_ga_ms_per_generation"] = PAPER_GA_MS
+
+    out.update(reference_check(cfg, args.quick))
+
+    print(markdown(out))
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=1))
+    return out
+
+
+def markdown(o) -> str:
+    aca = o["aca_ms_per_generation"]
+    rows = [
+        f"Machine: {o['cpu']}, {o['cores']} cores, JAX {o['jax_version']} on {o['devices']} "
+        f"{o['device_kind']} device(s){' (--quick)' if o['quick'] else ''}.",
+        "",
+        "| per generation, 50 candidates x 800 steps | ms | vs wfjax ACA |",
+        "|---|---:|---:|",
+    ]
+    for label, key in (
+        ("wfjax ACA (ask + evaluate + tell)", "aca_ms_per_generation"),
+        ("wfjax GA", "ga_ms_per_generation"),
+        ("numba, parallel, fastmath (best of float32/64)", "numba_ms_per_generation"),
+        ("NumPy, vectorised over candidates", "numpy_ms_per_generation"),
+        ("Python, one candidate at a time", "python_ms_per_generation"),
+        ("paper, ACA (MATLAB)", "paper_aca_ms_per_generation"),
+        ("paper, GA (MATLAB)", "paper_ga_ms_per_generation"),
+    ):
+        rows.append(f"| {label} | {o[key]:.2f} | {o[key] / aca:.1f}x |")
+    t = o["time_to_target"]
+    rows += [
+        "",
+        f"Compile: ACA {o['aca_compile_s']:.2f} s, GA {o['ga_compile_s']:.2f} s; "
+        f"numba first call {o['numba_float64_first_call_s']:.2f} s. Default `wfjax.tune()` "
+        f"(300 generations) {o['tune_default_wall_s']:.2f} s wall, compile included; "
+        f"`tune_seeds` with {o['tune_seeds_count']} seeds x 300 generations {o['tune_seeds_wall_s']:.1f} s.",
+        f"Same simulation: max relative difference of the peers from wfjax "
+        f"{o['reference_max_rel_diff']:.1e} on {o['gains_checked']} gain sets "
+        f"(float64 peers vs wfjax in float64 on 43 random sets: median "
+        f"{o['float64_reference_median_rel_diff']:.1e}, "
+        f"{100 * o['float64_reference_within_1e-6']:.0f}% within 1e-6; the rest are chaotic runs).",
+        f"Time to a common target fitness {t['target_fitness']:.4f} (the worse median final fitness) "
+        f"over {t['seeds']} seeds, median over the seeds that reach it: "
+        f"ACA {t['aca']['median_seconds']:.3f} s ({t['aca']['median_generations']:.0f} generations, "
+        f"reached {t['aca']['reached']}), GA {t['ga']['median_seconds']:.3f} s "
+        f"({t['ga']['median_generations']:.0f} generations, reached {t['ga']['reached']}).",
+        f"Persistent compilation cache: compile {o['compilation_cache']['cold_compile_s']:.2f} s cold, "
+        f"{o['compilation_cache']['warm_compile_s']:.2f} s warm.",
+        "",
+        "| population | ms | | steps | ms | fitness-path memory | trajectory memory | | walls | ms |",
+        "|---:|---:|---|---:|---:|---:|---:|---|---:|---:|",
+    ]
+    s = o["scaling"]
+    for k in range(max(len(s["population"]), len(s["steps"]), len(s["walls"]))):
+        p = s["population"][k] if k < len(s["population"]) else None
+        st = s["steps"][k] if k < len(s["steps"]) else None
+        w = s["walls"][k] if k < len(s["walls"]) else None
+        cells = [
+            f"{p['population']} | {p['ms']:.2f}" if p else " | ",
+            f"{st['steps']} | {st['ms']:.2f} | {st['fitness_path_bytes'] / 1024:.0f} KiB | "
+            f"{st['trajectory_path_bytes'] / 1024:.0f} KiB"
+            if st
+            else " | | | ",
+            f"{w['walls']} | {w['ms']:.2f}" if w else " | ",
+        ]
+        rows.append("| " + " | | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,304 @@
+"""Which of the paper's claims hold: ACA and GA with the paper's settings over many seeds.
+
+``reproduce`` runs both optimisers on the same seeds (one compiled program each, via
+``tune_seeds``), measures each claim, tests each comparison with a two-sided Mann-Whitney
+U test, and writes a Markdown report with figures like the paper's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+
+from wfjax import _evaluate, _io, _tune, stats
+from wfjax._config import TuneConfig
+
+PAPER = {
+    "aca_fitness": 10.2104,
+    "ga_fitness": 10.234,
+    "aca_stabilises": 10,
+    "ga_stabilises": 30,
+    "aca_ms": 5375.713,
+    "ga_ms": 60441.706,
+}
+REPORT_FILES = [
+    "reproduction.md",
+    "reproduction-convergence.png",
+    "reproduction-path.png",
+    "reproduction-error.png",
+    "reproduction.json",
+]
+
+
+def first_within(best_so_far, tolerance=0.01) -> int:
+    """1-based generation at which best-so-far first comes within ``tolerance`` (relative)
+    of its final value."""
+    best = np.asarray(best_so_far, dtype=np.float64)
+    close = np.abs(best - best[-1]) <= tolerance * abs(best[-1])
+    return int(np.argmax(close)) + 1
+
+
+def corner_metrics(traj: _evaluate.Trajectory, cfg: TuneConfig, radius: float | None = None) -> dict:
+    """How a run handles the corners of the followed wall.
+
+    A corner visit is a stretch of steps with the robot centre within ``radius`` cm
+    (default: twice the setpoint) of a vertex of the followed wall.
+
+    Returns:
+        corner_peak_error: median over visits of the peak |error| in the visit, cm.
+        settling_distance: median over visits of the distance driven after leaving the
+            corner until |error| stays below 1 cm for 1 s (capped at the next visit), cm.
+        omega_variation: sum over the run of |omega(t+1) - omega(t)|, rad/s.
+    """
+    geo = cfg.geometry
+    radius = 2.0 * cfg.controller.setpoint if radius is None else radius
+    followed = geo.walls[geo.followed]
+    vertices = followed[:, 1] if geo.closed else followed[:-1, 1]
+    position = np.stack([traj.x, traj.y], axis=1)
+    near = (np.linalg.norm(position[:, None, :] - vertices[None], axis=-1) < radius).any(axis=1)
+    near &= ~traj.crashed
+    step_length = np.hypot(np.diff(traj.x, prepend=traj.x[0]), np.diff(traj.y, prepend=traj.y[0]))
+    starts = np.flatnonzero(near & ~np.concatenate([[False], near[:-1]]))
+    ends = np.flatnonzero(near & ~np.concatenate([near[1:], [False]]))
+    hold = max(1, int(round(1.0 / cfg.simulation.dt)))
+    calm = np.abs(traj.error) < 1.0
+    peaks, settling = [], []
+    for k, (start, end) in enumerate(zip(starts, ends, strict=True)):
+        peaks.append(float(np.max(np.abs(traj.error[start : end + 1]))))
+        stop = starts[k + 1] if k + 1 < len(starts) else len(traj.error)
+        settled = stop
+        for t in range(end + 1, stop - hold + 1):
+            if calm[t : t + hold].all():
+                settled = t
+                break
+        settling.append(float(step_length[end + 1 : settled + 1].sum()))
+    return {
+        "corner_peak_error": float(np.median(peaks)) if peaks else float("nan"),
+        "settling_distance": float(np.median(settling)) if settling else float("nan"),
+        "omega_variation": float(np.sum(np.abs(np.diff(traj.omega)))),
+        "corner_visits": len(peaks),
+    }
+
+
+def _per_seed(results, cfg):
+    rows = []
+    for r in results:
+        traj = _evaluate.simulate(r.gains, cfg)
+        rows.append(
+            {
+                "seed": r.seed,
+                "gains": list(r.gains),
+                "fitness": r.fitness,
+                "stabilises": first_within(r.history.best_fitness),
+                "crashed": bool(r.summary["crashed"]),
+                **corner_metrics(traj, cfg),
+            }
+        )
+    return rows
+
+
+def reproduce(seeds: int = 30, generations: int = 300, cfg: TuneConfig | None = None, progress=None) -> dict:
+    """Run the ACA and the GA on seeds 0..seeds-1 and measure each of the paper's claims.
+
+    Returns:
+        dict with per-seed rows, histories and a ``claims`` list (one dict per claim).
+    """
+    cfg = dataclasses.replace(TuneConfig() if cfg is None else cfg, generations=generations)
+    seed_list = list(range(seeds))
+    out = {"seeds": seeds, "generations": generations, "config": cfg.to_dict()}
+    for name in ("aca", "ga"):
+        start = time.perf_counter()
+        results = _tune.tune_seeds(dataclasses.replace(cfg, optimizer=name), seed_list, progress)
+        wall = time.perf_counter() - start
+        single = _tune.tune(dataclasses.replace(cfg, optimizer=name, generations=min(generations, 100)))
+        out[name] = {
+            "rows": _per_seed(results, cfg),
+            "best_fitness": np.stack([r.history.best_fitness for r in results]).tolist(),
+            "wall_s": wall,
+            "ms_per_generation": single.timing.ms_per_generation,
+        }
+        out[name]["results"] = results
+    out["claims"] = _claims(out)
+    return out
+
+
+def _column(out, name, key):
+    return np.array([row[key] for row in out[name]["rows"]], dtype=np.float64)
+
+
+def _claims(out) -> list[dict]:
+    claims = []
+
+    def compare(claim, key, paper, holds_if, unit=""):
+        aca, ga = _column(out, "aca", key), _column(out, "ga", key)
+        test = stats.mann_whitney_u(aca, ga)
+        a_med, a_lo, a_hi = stats.median_iqr(aca)
+        g_med, g_lo, g_hi = stats.median_iqr(ga)
+        holds = holds_if(a_med, g_med, test)
+        claims.append(
+            {
+                "claim": claim,
+                "paper": paper,
+                "metric": key,
+                "unit": unit,
+                "aca": [a_med, a_lo, a_hi],
+                "ga": [g_med, g_lo, g_hi],
+                "u": test.u,
+                "p": test.p,
+                "p_aca_lower": test.effect,
+                "holds": holds,
+            }
+        )
+
+    significant = 0.05
+    compare(
+        "ACA's final fitness is at least as good as the GA's",
+        "fitness",
+        f"{PAPER['aca_fitness']} vs {PAPER['ga_fitness']}",
+        lambda a, g, t: a <= g or t.p >= significant,
+    )
+    compare(
+        "ACA stabilises in about 10 generations, the GA needs at least 30",
+        "stabilises",
+        f"about {PAPER['aca_stabilises']} vs at least {PAPER['ga_stabilises']}",
+        lambda a, g, t: a <= 20 and g >= 30,
+        "generations",
+    )
+    compare(
+        "ACA path is smoother at corners: peak absolute error near corners",
+        "corner_peak_error",
+        "smoother (Fig. 9 vs 10)",
+        lambda a, g, t: a < g and t.p < significant,
+        "cm",
+    )
+    compare(
+        "ACA path settles sooner after corners",
+        "settling_distance",
+        "shorter adjustment time",
+        lambda a, g, t: a < g and t.p < significant,
+        "cm",
+    )
+    compare(
+        "ACA path is smoother: total variation of omega",
+        "omega_variation",
+        "smoother",
+        lambda a, g, t: a < g and t.p < significant,
+        "rad/s",
+    )
+    aca_ms, ga_ms = out["aca"]["ms_per_generation"], out["ga"]["ms_per_generation"]
+    claims.append(
+        {
+            "claim": "ACA needs less time per generation than the GA",
+            "paper": f"{PAPER['aca_ms'] / 1000:.3f} s vs {PAPER['ga_ms'] / 1000:.3f} s",
+            "metric": "ms_per_generation",
+            "unit": "ms",
+            "aca": [aca_ms] * 3,
+            "ga": [ga_ms] * 3,
+            "u": float("nan"),
+            "p": float("nan"),
+            "p_aca_lower": float("nan"),
+            "holds": aca_ms < 0.9 * ga_ms,
+        }
+    )
+    return claims
+
+
+def _fmt(triple, unit):
+    med, lo, hi = triple
+    if med == lo == hi:
+        return f"{med:.4g}{' ' + unit if unit else ''}"
+    return f"{med:.4g} [{lo:.4g}, {hi:.4g}]{' ' + unit if unit else ''}"
+
+
+def write_report(out: dict, folder, command: str) -> None:
+    """Markdown report and figures into ``folder`` (files written whole)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from wfjax import plotting
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    cfg = TuneConfig.from_dict(out["config"])
+    # Figures: convergence bands, median runs' paths and errors.
+    curves = {name: np.asarray(out[name]["best_fitness"]) for name in ("aca", "ga")}
+    plotting.save(
+        plotting.plot_convergence_bands(curves, {"aca": "ACA", "ga": "GA"}),
+        folder / "reproduction-convergence.png",
+    )
+    medians = {}
+    for name in ("aca", "ga"):
+        fitness = _column(out, name, "fitness")
+        k = int(np.argsort(fitness)[len(fitness) // 2])
+        medians[name] = out[name]["rows"][k]
+    trajectories = [_evaluate.simulate(medians[n]["gains"], cfg) for n in ("aca", "ga")]
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5.5), constrained_layout=True)
+    for ax, tr, name in zip(axes, trajectories, ("aca", "ga"), strict=True):
+        row = medians[name]
+        plotting.plot_path(
+            tr,
+            [f"seed {row['seed']}, fitness {row['fitness']:.3f}"],
+            ax=ax,
+            title=f"{name.upper()}: median run",
+        )
+    plotting.save(fig, folder / "reproduction-path.png")
+    plotting.save(
+        plotting.plot_error(trajectories, ["ACA median run", "GA median run"]),
+        folder / "reproduction-error.png",
+    )
+
+    lines = [
+        "# Reproduction of the paper's claims",
+        "",
+        f"Made by `{command}`: the paper's settings (50 candidates, alpha 1, beta 5, evaporation 0.1,",
+        f"Q 0.5; GA: same population and search space) on the default course, {out['seeds']} seeds",
+        f"(0..{out['seeds'] - 1}), {out['generations']} generations each. Numbers are median "
+        "[25th, 75th percentile] over seeds;",
+        "p is a two-sided Mann-Whitney U test of ACA against GA; P(ACA lower) is the probability that a",
+        "random ACA run scores lower than a random GA run.",
+        "",
+        "The paper's fitness 10.2104 depends on walls, speed, sensor and time step that the paper does not",
+        "give; wfjax's course is its own (see README), so compare shapes and orders, not digits.",
+        "",
+        "| claim | paper | ACA | GA | p | P(ACA lower) | holds? |",
+        "|---|---|---|---|---:|---:|---|",
+    ]
+    for c in out["claims"]:
+        p = "" if np.isnan(c["p"]) else f"{c['p']:.2g}"
+        eff = "" if np.isnan(c["p_aca_lower"]) else f"{c['p_aca_lower']:.2f}"
+        lines.append(
+            f"| {c['claim']} | {c['paper']} | {_fmt(c['aca'], c['unit'])} | "
+            f"{_fmt(c['ga'], c['unit'])} | {p} | {eff} | {'yes' if c['holds'] else 'no'} |"
+        )
+    crashed = {n: sum(r["crashed"] for r in out[n]["rows"]) for n in ("aca", "ga")}
+    lines += [
+        "",
+        f"Runs whose best gains touch a wall: ACA {crashed['aca']}/{out['seeds']}, "
+        f"GA {crashed['ga']}/{out['seeds']}.",
+        f"Wall time for all seeds in one compiled program: ACA {out['aca']['wall_s']:.1f} s, "
+        f"GA {out['ga']['wall_s']:.1f} s.",
+        "",
+        "Stabilisation is the first generation at which the best-so-far fitness is within 1% of its final",
+        "value. Corner metrics are taken on the best gains' run: a corner visit is the stretch within",
+        "2 x setpoint of a vertex; settling distance is the distance driven after a visit until |error|",
+        "stays below 1 cm for 1 s.",
+        "",
+        "![convergence](reproduction-convergence.png)",
+        "",
+        "![paths of the median runs](reproduction-path.png)",
+        "",
+        "![error per step](reproduction-error.png)",
+        "",
+    ]
+    _io.write_text(folder / "reproduction.md", "\n".join(lines))
+    import json
+
+    plain = {k: v for k, v in out.items() if k not in ("aca", "ga")}
+    for name in ("aca", "ga"):
+        plain[name] = {k: v for k, v in out[name].items() if k != "results"}
+    _io.write_text(folder / "reproduction.json", json.dumps(plain, indent=1, default=float))
