@@ -3,6 +3,7 @@
 from wfjax._config import (
     ACAConfig,
     ACORConfig,
+    AdamConfig,
     ControllerConfig,
     CourseConfig,
     EncodingConfig,
@@ -15,6 +16,7 @@ from wfjax._config import (
 )
 from wfjax._devices import device_count, enable_compilation_cache, use_cpu_cores
 from wfjax._evaluate import Trajectory, evaluate, lap_length, simulate, summarize
+from wfjax._gradient import gradient, value_and_gradient
 from wfjax._tune import History, Timing, TuneResult, minimize, minimize_seeds, tune, tune_seeds
 
 __version__ = "0.1.0"
@@ -22,6 +24,7 @@ __version__ = "0.1.0"
 __all__ = [
     "ACAConfig",
     "ACORConfig",
+    "AdamConfig",
     "ControllerConfig",
     "CourseConfig",
     "EncodingConfig",
@@ -37,6 +40,7 @@ __all__ = [
     "device_count",
     "enable_compilation_cache",
     "evaluate",
+    "gradient",
     "lap_length",
     "load_config",
     "minimize",
@@ -46,4 +50,5 @@ __all__ = [
     "tune",
     "tune_seeds",
     "use_cpu_cores",
+    "value_and_gradient",
 ]

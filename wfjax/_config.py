@@ -21,6 +21,7 @@ from wfjax import _course
 
 OBJECTIVES = ("mse", "rmse", "iae", "itae")
 PRECISIONS = ("float32", "float64")
+COMPOSITES = ("aca+adam",)  # an optimiser followed by gradient polishing (wfjax._tune)
 ENCODING_PRESETS = {"reported": (-1, -1, -1), "eq11": (0, 0, 0)}
 GA_ENCODINGS = ("digits", "real")
 
@@ -408,6 +409,32 @@ class ACORConfig:
         _choice("acor.guide", self.guide, ("ant", "dimension"))
 
 
+@dataclass(frozen=True)
+class AdamConfig:
+    """Projected gradient descent with optax's Adam: ``learning_rate`` (gain units per step),
+    ``schedule`` (``constant``, ``cosine`` or ``exponential``, over the run), ``start``
+    (Kp, Ki, Kd; default the centre of the bounds), and ``steps``, the polishing steps that
+    ``aca+adam`` adds after the ACA (``adam`` alone runs ``generations`` steps)."""
+
+    learning_rate: float = 0.01
+    schedule: str = "cosine"
+    start: tuple | None = None
+    steps: int = 100
+
+    def __post_init__(self):
+        _number("adam.learning_rate", self.learning_rate, 0.0, low_open=True)
+        _choice("adam.schedule", self.schedule, ("constant", "cosine", "exponential"))
+        _integer("adam.steps", self.steps, 1)
+        if self.start is not None:
+            try:
+                start = tuple(float(v) for v in self.start)
+            except (TypeError, ValueError):
+                start = ()
+            if len(start) != 3 or not all(math.isfinite(v) for v in start):
+                _fail("adam.start", self.start, "three finite gains (Kp, Ki, Kd)")
+            object.__setattr__(self, "start", start)
+
+
 # --------------------------------------------------------------------------- top level
 _SECTIONS = {
     "course": CourseConfig,
@@ -419,12 +446,14 @@ _SECTIONS = {
     "aca": ACAConfig,
     "ga": GAConfig,
     "acor": ACORConfig,
+    "adam": AdamConfig,
 }
 
 
 @dataclass(frozen=True)
 class TuneConfig:
-    """Everything a tuning run needs. Top-level fields: ``optimizer`` (``aca``, ``ga`` or ``acor``),
+    """Everything a tuning run needs. Top-level fields: ``optimizer`` (``aca``, ``ga``, ``acor``,
+    ``adam`` or ``aca+adam``),
     ``seed``, ``population`` (ants or individuals per generation), ``generations``,
     ``chunk`` (generations per compiled call, for progress; does not change results)."""
 
@@ -442,11 +471,12 @@ class TuneConfig:
     aca: ACAConfig = field(default_factory=ACAConfig)
     ga: GAConfig = field(default_factory=GAConfig)
     acor: ACORConfig = field(default_factory=ACORConfig)
+    adam: AdamConfig = field(default_factory=AdamConfig)
 
     def __post_init__(self):
         from wfjax.optimizers import registered
 
-        _choice("optimizer", self.optimizer, registered())
+        _choice("optimizer", self.optimizer, (*registered(), *COMPOSITES))
         _integer("seed", self.seed, 0, 2**32 - 1)
         _integer("population", self.population, 2, 10_000_000)
         _integer("generations", self.generations, 1, 10_000_000)

@@ -100,12 +100,12 @@ def summarize(gains, cfg: TuneConfig, key=None) -> _rollout.Summary:
             candidates see the same noise (common random numbers).
 
     Returns:
-        Summary of (N,) arrays.
+        Summary of (N,) NumPy arrays (in the configured precision).
     """
     with precision_scope(cfg):
         params, static = _rollout.sim_params(cfg, dtype=cfg.simulation.precision)
         batch = _as_gain_batch(gains, params.dt.dtype)
-        out = _summaries(batch, params, static, _noise_key(cfg, key))
+        out = jax.device_get(_summaries(batch, params, static, _noise_key(cfg, key)))
     chex.assert_shape(out.fitness, (batch.shape[0],))
     return out
 
@@ -119,7 +119,7 @@ def evaluate(gains, cfg: TuneConfig, key=None) -> jax.Array:
         key: PRNG key for sensor noise (default from ``cfg.sensor.noise_seed``).
 
     Returns:
-        (N,) fitness, lower is better, never NaN.
+        (N,) NumPy fitness, lower is better, never NaN.
     """
     return summarize(gains, cfg, key).fitness
 

@@ -85,9 +85,18 @@ def _generation(optimizer, fitness_fn, fitness_args, carry: _Carry, generation):
     keys = jax.vmap(jax.random.fold_in, (0, None))(carry.key, generation)
     gains, population = jax.vmap(optimizer.ask)(keys, carry.opt_state)  # (S, N, 3)
     seeds, n = gains.shape[0], gains.shape[1]
-    flat = jnp.asarray(fitness_fn(gains.reshape(seeds * n, 3), fitness_args), jnp.float32)
+    flat_gains = gains.reshape(seeds * n, 3)
+    if optimizer.uses_gradient:
+        flat, pullback = jax.vjp(lambda g: jnp.asarray(fitness_fn(g, fitness_args), jnp.float32), flat_gains)
+        (grad,) = pullback(jnp.ones_like(flat))
+        grad = jnp.where(jnp.isfinite(grad), grad, 0.0).reshape(seeds, n, 3)
+    else:
+        flat = jnp.asarray(fitness_fn(flat_gains, fitness_args), jnp.float32)
     fitness = optimizers.base.sanitize(flat.reshape(seeds, n))
-    opt_state = jax.vmap(optimizer.tell)(carry.opt_state, population, fitness)
+    if optimizer.uses_gradient:
+        opt_state = jax.vmap(optimizer.tell)(carry.opt_state, population, fitness, grad)
+    else:
+        opt_state = jax.vmap(optimizer.tell)(carry.opt_state, population, fitness)
     k = jnp.argmin(fitness, axis=1)
     generation_best = jnp.take_along_axis(fitness, k[:, None], axis=1)[:, 0]
     candidate = jnp.take_along_axis(gains, k[:, None, None], axis=1)[:, 0]
@@ -145,9 +154,34 @@ Progress = Callable[[int, int, float, float], None]
 
 
 def _run(cfg: TuneConfig, seeds, fitness_fn, fitness_args, progress: Progress | None):
-    """Run S colonies in one compiled program; return carry and per-seed histories."""
-    optimizer = optimizers.make(cfg)
-    carry = _init_carry(optimizer, np.asarray(seeds, np.uint32))
+    """Run S colonies in one compiled program; return carry and per-seed histories.
+
+    ``aca+adam`` runs the ACA for ``generations``, then projected Adam for ``adam.steps``
+    from each seed's ACA best, continuing its best-so-far (so it is never worse than the
+    ACA alone on the same seed); the histories are concatenated.
+    """
+    if cfg.optimizer != "aca+adam":
+        optimizer = optimizers.make(cfg)
+        carry = _init_carry(optimizer, np.asarray(seeds, np.uint32))
+        return _run_chunks(cfg, optimizer, carry, len(seeds), fitness_fn, fitness_args, progress)
+    aca_cfg = dataclasses.replace(cfg, optimizer="aca")
+    aca = optimizers.make(aca_cfg)
+    carry = _init_carry(aca, np.asarray(seeds, np.uint32))
+    carry, first, t1 = _run_chunks(aca_cfg, aca, carry, len(seeds), fitness_fn, fitness_args, progress)
+    adam, init_at = optimizers.adam.make_adam(cfg.adam, cfg.encoding, cfg.adam.steps)
+    polish = carry._replace(opt_state=jax.vmap(init_at)(jnp.asarray(carry.best_gains)))
+    adam_cfg = dataclasses.replace(cfg, optimizer="adam", generations=cfg.adam.steps)
+    carry, second, t2 = _run_chunks(adam_cfg, adam, polish, len(seeds), fitness_fn, fitness_args, progress)
+    histories = [
+        History(*(np.concatenate(parts) for parts in zip(a, b, strict=True)))
+        for a, b in zip(first, second, strict=True)
+    ]
+    generations = cfg.generations + cfg.adam.steps
+    run_s = t1.run_s + t2.run_s
+    return carry, histories, Timing(t1.compile_s + t2.compile_s, run_s, 1000.0 * run_s / generations)
+
+
+def _run_chunks(cfg, optimizer, carry, num_seeds, fitness_fn, fitness_args, progress):
     records = []
     compile_s = run_s = 0.0
     done = 0
@@ -168,7 +202,7 @@ def _run(cfg: TuneConfig, seeds, fitness_fn, fitness_args, progress: Progress | 
     best, fitness, gains = (np.concatenate(parts) for parts in zip(*records, strict=True))
     histories = [
         History(best[:, s], _finite_mean(fitness[:, s]), fitness[:, s].min(axis=1), gains[:, s])
-        for s in range(len(seeds))
+        for s in range(num_seeds)
     ]
     timing = Timing(compile_s, run_s, 1000.0 * run_s / cfg.generations)
     return jax.device_get(carry), histories, timing

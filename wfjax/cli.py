@@ -1,4 +1,4 @@
-"""The ``wfjax`` command line: ``tune``, ``compare`` and ``simulate``.
+"""The ``wfjax`` command line: ``tune``, ``compare``, ``reproduce`` and ``simulate``.
 
 Bad input exits with status 2 and one line on stderr naming the problem; no traceback.
 Results are never overwritten without ``--force``, and every file is written whole.
@@ -193,6 +193,7 @@ def cmd_reproduce(args) -> int:
     command = "wfjax reproduce" + "".join(
         f" --{k} {getattr(args, k)}" for k in ("seeds", "generations") if getattr(args, k) != _DEFAULTS[k]
     )
+    command += f" --out {args.out}" + (f" --config {args.config}" if args.config else "")
     result = _reproduce.reproduce(args.seeds, args.generations, cfg, progress=_progress("seeds"))
     _reproduce.write_report(result, out, command)
     for c in result["claims"]:

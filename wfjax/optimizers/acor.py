@@ -75,8 +75,9 @@ def make_acor(acor, encoding, population: int) -> Optimizer:
         best = jnp.argsort(pool_fitness, stable=True)[:k]
         return ACORState(pool[best], pool_fitness[best])
 
-    return Optimizer(init, ask, tell, tuple(encoding.lower.tolist()), tuple(encoding.upper.tolist()),
-                     population)
+    return Optimizer(
+        init, ask, tell, tuple(encoding.lower.tolist()), tuple(encoding.upper.tolist()), population
+    )
 
 
 @register("acor")

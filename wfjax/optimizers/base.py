@@ -30,9 +30,11 @@ class Optimizer(NamedTuple):
         ask: ``(key, state) -> (gains (N, 3), population)``; ``population`` is the
             optimiser's own representation (digit paths, genomes) passed back to ``tell``.
         tell: ``(state, population, fitness (N,)) -> state``; fitness has NaN replaced
-            by +inf by the caller.
+            by +inf by the caller. With ``uses_gradient`` it is
+            ``(state, population, fitness, gradient (N, 3)) -> state``.
         lower, upper: (3,) box bounds of the gains the optimiser proposes.
         population: N, candidates per generation.
+        uses_gradient: whether ``tell`` needs d fitness / d gains.
     """
 
     init: Callable[[jax.Array], State]
@@ -41,6 +43,7 @@ class Optimizer(NamedTuple):
     lower: tuple
     upper: tuple
     population: int
+    uses_gradient: bool = False
 
 
 _REGISTRY: dict[str, Callable[..., Optimizer]] = {}
