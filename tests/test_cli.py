@@ -78,7 +78,10 @@ def test_config_errors_exit_2_with_one_line(tmp_path, capsys, toml, message):
     "argv,message",
     [
         (["tune", "--config", "missing.toml"], "config file not found: missing.toml"),
-        (["tune", "--optimizer", "pso"], "optimizer='pso' is invalid: must be one of ('aca', 'acor', 'ga')"),
+        (
+            ["tune", "--optimizer", "pso"],
+            "optimizer='pso' is invalid: must be one of ('aca', 'acor', 'adam', 'ga', 'aca+adam')",
+        ),
         (["tune", "--seed", "abc"], "argument --seed: invalid int value: 'abc'"),
         (["tune", "--generations", "-5"], "generations=-5 is invalid"),
         (["tune", "--bogus"], "unrecognized arguments: --bogus"),
@@ -109,5 +112,5 @@ def test_python_dash_m_entry_point(tmp_path):
     )
     assert proc.returncode == 2
     assert proc.stderr.strip() == (
-        "wfjax: error: optimizer='nope' is invalid: must be one of ('aca', 'acor', 'ga')"
+        "wfjax: error: optimizer='nope' is invalid: must be one of ('aca', 'acor', 'adam', 'ga', 'aca+adam')"
     )

@@ -435,6 +435,48 @@ class AdamConfig:
             object.__setattr__(self, "start", start)
 
 
+@dataclass(frozen=True)
+class RobustConfig:
+    """Robust tuning: score every candidate on ``samples`` scenarios (0: off, the nominal
+    course only) and aggregate them by ``aggregate``: ``mean``, ``worst`` (the largest) or
+    ``cvar`` (the mean of the worst ``cvar_alpha`` fraction). Scenario s drives course
+    ``courses[s % len(courses)]`` (preset names; default: the configured course) from its
+    default start moved uniformly by up to ``start_jitter`` (dx cm, dy cm, dtheta rad), at
+    the robot's speed times a uniform factor in [1 - ``speed_jitter``, 1 + ``speed_jitter``],
+    with its own sensor-noise draw when ``sensor.noise_std`` > 0. Scenarios are drawn from
+    ``seed`` when the configuration is used, the same for every candidate."""
+
+    samples: int = 0
+    courses: tuple = ()
+    start_jitter: tuple = (0.0, 0.0, 0.0)
+    speed_jitter: float = 0.0
+    aggregate: str = "mean"
+    cvar_alpha: float = 0.2
+    seed: int = 0
+
+    def __post_init__(self):
+        _integer("robust.samples", self.samples, 0, 4096)
+        courses = tuple(self.courses)
+        for k, name in enumerate(courses):
+            _choice(f"robust.courses[{k}]", name, _course.PRESETS)
+        object.__setattr__(self, "courses", courses)
+        try:
+            jitter = tuple(float(v) for v in self.start_jitter)
+        except (TypeError, ValueError):
+            jitter = ()
+        if len(jitter) != 3 or not all(math.isfinite(v) and v >= 0 for v in jitter):
+            _fail(
+                "robust.start_jitter",
+                self.start_jitter,
+                "three finite numbers >= 0 (dx cm, dy cm, dtheta rad)",
+            )
+        object.__setattr__(self, "start_jitter", jitter)
+        _number("robust.speed_jitter", self.speed_jitter, 0.0, 1.0, high_open=True)
+        _choice("robust.aggregate", self.aggregate, ("mean", "worst", "cvar"))
+        _number("robust.cvar_alpha", self.cvar_alpha, 0.0, 1.0, low_open=True)
+        _integer("robust.seed", self.seed, 0, 2**32 - 1)
+
+
 # --------------------------------------------------------------------------- top level
 _SECTIONS = {
     "course": CourseConfig,
@@ -447,6 +489,7 @@ _SECTIONS = {
     "ga": GAConfig,
     "acor": ACORConfig,
     "adam": AdamConfig,
+    "robust": RobustConfig,
 }
 
 
@@ -472,6 +515,7 @@ class TuneConfig:
     ga: GAConfig = field(default_factory=GAConfig)
     acor: ACORConfig = field(default_factory=ACORConfig)
     adam: AdamConfig = field(default_factory=AdamConfig)
+    robust: RobustConfig = field(default_factory=RobustConfig)
 
     def __post_init__(self):
         from wfjax.optimizers import registered

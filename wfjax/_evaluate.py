@@ -119,8 +119,14 @@ def evaluate(gains, cfg: TuneConfig, key=None) -> jax.Array:
         key: PRNG key for sensor noise (default from ``cfg.sensor.noise_seed``).
 
     Returns:
-        (N,) NumPy fitness, lower is better, never NaN.
+        (N,) NumPy fitness, lower is better, never NaN. With ``cfg.robust.samples`` > 0 it is
+        the robust aggregate over the scenarios (``key`` is then unused: each scenario has
+        its own noise draw).
     """
+    if cfg.robust.samples:
+        from wfjax import _robust
+
+        return _robust.evaluate(gains, cfg)
     return summarize(gains, cfg, key).fitness
 
 

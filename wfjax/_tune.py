@@ -69,6 +69,20 @@ class _SimFitness(NamedTuple):
         return _evaluate.batch_summaries(gains, params, self.static, key).fitness
 
 
+class _RobustFitness(NamedTuple):
+    """The robust aggregate over stacked scenarios, ``(gains (N, 3), (stacked, keys)) -> (N,)``."""
+
+    static: _rollout.RolloutStatic
+    how: str
+    alpha: float
+
+    def __call__(self, gains, args):
+        from wfjax import _robust
+
+        stacked, keys = args
+        return _robust.robust_fitness_batch(gains, stacked, self.static, keys, self.how, self.alpha)
+
+
 class _UserFitness(NamedTuple):
     fn: Callable
 
@@ -353,6 +367,8 @@ def minimize(fn: Callable, cfg: TuneConfig | None = None, progress: Progress | N
 def _warm_summaries(cfg, count):
     with contextlib.suppress(Exception):  # any real error resurfaces in the main thread
         _evaluate.summarize(np.zeros((count, 3), np.float32), cfg)
+        if cfg.robust.samples:
+            _evaluate.evaluate(np.zeros((count, 3), np.float32), cfg)
 
 
 def tune_seeds(
@@ -374,14 +390,27 @@ def tune_seeds(
     warm_up = threading.Thread(target=_warm_summaries, args=(cfg, len(seeds)), daemon=True)
     warm_up.start()
     with _evaluate.precision_scope(cfg):
-        params, static = _rollout.sim_params(cfg, dtype=cfg.simulation.precision)
-        key = jax.random.key(cfg.sensor.noise_seed)  # common to all seeds and candidates
-        carry, histories, timing = _run(cfg, seeds, _SimFitness(static), (params, key), progress)
+        if cfg.robust.samples:
+            from wfjax import _robust
+
+            stacked, static, keys = _robust.stacked_params(cfg)
+            fitness_fn = _RobustFitness(static, cfg.robust.aggregate, float(cfg.robust.cvar_alpha))
+            fitness_args = (stacked, keys)
+        else:
+            params, static = _rollout.sim_params(cfg, dtype=cfg.simulation.precision)
+            key = jax.random.key(cfg.sensor.noise_seed)  # common to all seeds and candidates
+            fitness_fn, fitness_args = _SimFitness(static), (params, key)
+        carry, histories, timing = _run(cfg, seeds, fitness_fn, fitness_args, progress)
     warm_up.join()
-    summaries = _evaluate.summarize(np.asarray(carry.best_gains), cfg)
+    best_gains = np.asarray(carry.best_gains)
+    summaries = _evaluate.summarize(best_gains, cfg)
+    robust_fitness = _evaluate.evaluate(best_gains, cfg) if cfg.robust.samples else None
     results = []
     for s, seed in enumerate(seeds):
         summary = {k: np.asarray(v)[s].item() for k, v in summaries._asdict().items()}
+        if robust_fitness is not None:  # fitness is the robust aggregate; summary the nominal run
+            summary["nominal_fitness"] = summary["fitness"]
+            summary["fitness"] = float(robust_fitness[s])
         gains = tuple(float(g) for g in np.asarray(carry.best_gains[s]))
         results.append(
             TuneResult(

@@ -1,0 +1,82 @@
+"""Robust tuning: scenarios, padding, aggregation by hand, tune on the aggregate."""
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import wfjax
+from wfjax import _robust
+
+ROBUST = wfjax.RobustConfig(
+    samples=6, courses=("l_room", "rectangle", "corridor"), start_jitter=(5.0, 5.0, 0.2), speed_jitter=0.2
+)
+SIM64 = wfjax.SimulationConfig(precision="float64", steps=400)
+CALM = np.array([[0.3, 0.0, 0.3], [0.2, 0.0, 0.3]])  # gains that do not chatter
+
+
+def test_aggregate_by_hand():
+    values = jnp.array([[1.0, 10.0], [4.0, 0.0], [2.0, 5.0], [8.0, 1.0]])  # 4 scenarios x 2
+    np.testing.assert_allclose(_robust.aggregate(values, "mean", 0.2), [3.75, 4.0])
+    np.testing.assert_allclose(_robust.aggregate(values, "worst", 0.2), [8.0, 10.0])
+    # cvar 0.5: mean of the worst ceil(0.5 * 4) = 2 values: (8 + 4) / 2, (10 + 5) / 2
+    np.testing.assert_allclose(_robust.aggregate(values, "cvar", 0.5), [6.0, 7.5])
+    np.testing.assert_allclose(_robust.aggregate(values, "cvar", 0.1), [8.0, 10.0])
+
+
+@pytest.mark.parametrize("how", ["mean", "worst", "cvar"])
+def test_robust_fitness_equals_each_scenario_scored_alone(how):
+    # One call over 6 padded, stacked scenarios equals scoring each scenario's own config.
+    cfg = wfjax.TuneConfig(
+        robust=dataclasses.replace(ROBUST, aggregate=how, cvar_alpha=0.34), simulation=SIM64
+    )
+    per = np.array([wfjax.evaluate(CALM, s) for s in _robust.scenarios(cfg)])
+    want = {"mean": per.mean(0), "worst": per.max(0), "cvar": np.sort(per, 0)[::-1][:3].mean(0)}[how]
+    np.testing.assert_allclose(wfjax.evaluate(CALM, cfg), want, rtol=1e-7)
+
+
+def test_scenarios_are_drawn_from_the_robust_seed():
+    cfg = wfjax.TuneConfig(robust=ROBUST)
+    a, b = _robust.scenarios(cfg), _robust.scenarios(cfg)
+    assert [s.course for s in a] == [s.course for s in b]
+    assert [s.course.preset for s in a] == ["l_room", "rectangle", "corridor"] * 2
+    other = _robust.scenarios(dataclasses.replace(cfg, robust=dataclasses.replace(ROBUST, seed=1)))
+    assert [s.course.start for s in other] != [s.course.start for s in a]
+    for s in a:
+        nominal = dataclasses.replace(s, course=wfjax.CourseConfig(preset=s.course.preset)).geometry.start
+        assert np.all(np.abs(np.asarray(s.course.start) - nominal) <= [5.0, 5.0, 0.2])
+        assert 0.8 * 20.0 <= s.robot.speed <= 1.2 * 20.0
+
+
+def test_tune_on_the_robust_aggregate():
+    cfg = wfjax.TuneConfig(robust=dataclasses.replace(ROBUST, samples=4), generations=10)
+    result = wfjax.tune(cfg)
+    assert result.fitness == float(wfjax.evaluate(result.gains, cfg)[0])
+    nominal = dataclasses.replace(cfg, robust=wfjax.RobustConfig())
+    assert result.summary["nominal_fitness"] == float(wfjax.evaluate(result.gains, nominal)[0])
+
+
+def test_impossible_jitter_is_reported():
+    cfg = wfjax.TuneConfig(robust=wfjax.RobustConfig(samples=2, start_jitter=(500.0, 500.0, 0.0)))
+    with pytest.raises(
+        ValueError, match=r"robust.start_jitter=\(500.0, 500.0, 0.0\) is invalid: no valid start"
+    ):
+        _robust.scenarios(cfg)
+
+
+@pytest.mark.parametrize(
+    "field,value,message",
+    [
+        ("samples", -1, "robust.samples=-1"),
+        ("courses", ("l_room", "maze"), r"robust.courses\[1\]='maze' is invalid"),
+        ("start_jitter", (1.0, -1.0, 0.0), "robust.start_jitter"),
+        ("speed_jitter", 1.0, "robust.speed_jitter=1.0"),
+        ("aggregate", "median", "robust.aggregate='median' is invalid"),
+        ("cvar_alpha", 0.0, "robust.cvar_alpha=0.0"),
+        ("seed", -2, "robust.seed=-2"),
+    ],
+)
+def test_robust_config_errors(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        wfjax.RobustConfig(**{field: value})
