@@ -24,6 +24,7 @@ PAPER = {
     "aca_ms": 5375.713,
     "ga_ms": 60441.706,
 }
+OPTIMIZERS = ("aca", "ga", "acor")  # ACOR: beyond the paper, with the same evaluations
 REPORT_FILES = [
     "reproduction.md",
     "reproduction-convergence.png",
@@ -109,7 +110,7 @@ def reproduce(seeds: int = 30, generations: int = 300, cfg: TuneConfig | None = 
     cfg = dataclasses.replace(TuneConfig() if cfg is None else cfg, generations=generations)
     seed_list = list(range(seeds))
     out = {"seeds": seeds, "generations": generations, "config": cfg.to_dict()}
-    for name in ("aca", "ga"):
+    for name in OPTIMIZERS:
         start = time.perf_counter()
         results = _tune.tune_seeds(dataclasses.replace(cfg, optimizer=name), seed_list, progress)
         wall = time.perf_counter() - start
@@ -275,13 +276,31 @@ def write_report(out: dict, folder, command: str) -> None:
             f"| {c['claim']} | {c['paper']} | {_fmt(c['aca'], c['unit'])} | "
             f"{_fmt(c['ga'], c['unit'])} | {p} | {eff} | {'yes' if c['holds'] else 'no'} |"
         )
-    crashed = {n: sum(r["crashed"] for r in out[n]["rows"]) for n in ("aca", "ga")}
+    lines += [
+        "",
+        "## Beyond the paper: ACOR, the continuous ant colony, with the same evaluations",
+        "",
+        "| | ACA (digit graph) | ACOR | p | P(ACOR lower) |",
+        "|---|---|---|---:|---:|",
+    ]
+    for key, label, unit in (
+        ("fitness", "final fitness", ""),
+        ("stabilises", "stabilises at", "generations"),
+        ("omega_variation", "total variation of omega", "rad/s"),
+    ):
+        aca, acor = _column(out, "aca", key), _column(out, "acor", key)
+        test = stats.mann_whitney_u(acor, aca)
+        lines.append(
+            f"| {label} | {_fmt(stats.median_iqr(aca), unit)} | {_fmt(stats.median_iqr(acor), unit)} | "
+            f"{test.p:.2g} | {test.effect:.2f} |"
+        )
+    crashed = {n: sum(r["crashed"] for r in out[n]["rows"]) for n in OPTIMIZERS}
     lines += [
         "",
         f"Runs whose best gains touch a wall: ACA {crashed['aca']}/{out['seeds']}, "
-        f"GA {crashed['ga']}/{out['seeds']}.",
+        f"GA {crashed['ga']}/{out['seeds']}, ACOR {crashed['acor']}/{out['seeds']}.",
         f"Wall time for all seeds in one compiled program: ACA {out['aca']['wall_s']:.1f} s, "
-        f"GA {out['ga']['wall_s']:.1f} s.",
+        f"GA {out['ga']['wall_s']:.1f} s, ACOR {out['acor']['wall_s']:.1f} s.",
         "",
         "Stabilisation is the first generation at which the best-so-far fitness is within 1% of its final",
         "value. Corner metrics are taken on the best gains' run: a corner visit is the stretch within",
@@ -298,7 +317,7 @@ def write_report(out: dict, folder, command: str) -> None:
     _io.write_text(folder / "reproduction.md", "\n".join(lines))
     import json
 
-    plain = {k: v for k, v in out.items() if k not in ("aca", "ga")}
-    for name in ("aca", "ga"):
+    plain = {k: v for k, v in out.items() if k not in OPTIMIZERS}
+    for name in OPTIMIZERS:
         plain[name] = {k: v for k, v in out[name].items() if k != "results"}
     _io.write_text(folder / "reproduction.json", json.dumps(plain, indent=1, default=float))
