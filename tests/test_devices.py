@@ -50,3 +50,27 @@ def test_use_cpu_cores_after_start_warns_and_keeps_devices():
     wfjax.evaluate(np.zeros(3), wfjax.TuneConfig())  # JAX has started
     with pytest.warns(UserWarning, match="already started"):
         assert wfjax.use_cpu_cores(2) == wfjax.device_count()
+
+
+def test_tune_many_runs_different_aca_settings_in_one_program():
+    base = wfjax.TuneConfig(generations=12, chunk=6)
+    configs = [
+        dataclasses.replace(base, seed=1),
+        dataclasses.replace(base, seed=2, aca=wfjax.ACAConfig(beta=1.0, evaporation=0.5)),
+        dataclasses.replace(base, seed=1, aca=wfjax.ACAConfig(alpha=2.0, q=2.0)),
+    ]
+    many = wfjax.tune_many(configs)
+    for cfg, result in zip(configs, many, strict=True):
+        single = wfjax.tune(cfg)
+        assert result.config == cfg
+        assert result.gains == single.gains and result.fitness == single.fitness
+        chex.assert_trees_all_equal(result.history, single.history)
+    assert many[0].gains != many[2].gains  # same seed, other hyperparameters: another run
+
+
+def test_tune_many_rejects_configs_that_differ_elsewhere():
+    base = wfjax.TuneConfig(generations=5)
+    with pytest.raises(ValueError, match=r"configs\[1\].population differs from configs\[0\].population"):
+        wfjax.tune_many([base, dataclasses.replace(base, population=20)])
+    with pytest.raises(ValueError, match=r"configs=\[\] is invalid"):
+        wfjax.tune_many([])

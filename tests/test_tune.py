@@ -78,12 +78,13 @@ def test_progress_is_reported_per_chunk():
     assert calls == [(10, 20), (20, 20)]
 
 
-@pytest.mark.parametrize("seed", range(5))
-def test_default_tune_finishes_a_lap_without_collision(seed):
-    cfg = wfjax.TuneConfig(seed=seed)  # the paper's settings: 50 ants, 300 generations
-    result = wfjax.tune(cfg)
+def test_default_tune_finishes_a_lap_without_collision_for_seeds_0_to_4():
+    # The paper's settings (50 ants, 300 generations); tune_seeds(cfg, [s])[0] == tune(seed=s)
+    # (test_devices.py), so the five runs go in one compiled program.
+    cfg = wfjax.TuneConfig()
     lap = wfjax.lap_length(cfg)
-    assert not result.summary["crashed"] and result.summary["lost_steps"] == 0
-    assert result.summary["progress"] >= lap
-    # and it beats the hand-picked gain set of the tests
-    assert result.fitness < float(wfjax.evaluate((0.3, 0.0, 0.3), cfg)[0])
+    hand_picked = float(wfjax.evaluate((0.3, 0.0, 0.3), cfg)[0])
+    for result in wfjax.tune_seeds(cfg, range(5)):
+        assert not result.summary["crashed"] and result.summary["lost_steps"] == 0, result.seed
+        assert result.summary["progress"] >= lap, result.seed
+        assert result.fitness < hand_picked, result.seed  # and it beats the hand-picked gain set

@@ -18,7 +18,7 @@ from wfjax._config import (
 from wfjax._devices import device_count, enable_compilation_cache, use_cpu_cores
 from wfjax._evaluate import Trajectory, evaluate, lap_length, simulate, summarize
 from wfjax._gradient import gradient, value_and_gradient
-from wfjax._tune import History, Timing, TuneResult, minimize, minimize_seeds, tune, tune_seeds
+from wfjax._tune import History, Timing, TuneResult, minimize, minimize_seeds, tune, tune_many, tune_seeds
 
 __version__ = "0.1.0"
 
@@ -50,6 +50,7 @@ __all__ = [
     "simulate",
     "summarize",
     "tune",
+    "tune_many",
     "tune_seeds",
     "use_cpu_cores",
     "value_and_gradient",

@@ -167,20 +167,37 @@ def _init_carry(optimizer, seeds):
 Progress = Callable[[int, int, float, float], None]
 
 
-def _run(cfg: TuneConfig, seeds, fitness_fn, fitness_args, progress: Progress | None):
+def _init_colonies(configs) -> _Carry:
+    """Initial carry of one colony per configuration (stacked); colonies whose configurations
+    share an optimiser factory are initialised together in one call."""
+    parts = []
+    start = 0
+    while start < len(configs):
+        optimizer = optimizers.make(configs[start])
+        end = start
+        while end < len(configs) and optimizers.make(configs[end]) is optimizer:
+            end += 1
+        seeds = np.asarray([c.seed for c in configs[start:end]], np.uint32)
+        parts.append(_init_carry(optimizer, seeds))
+        start = end
+    return jax.tree_util.tree_map(lambda *leaves: jnp.concatenate(leaves), *parts)
+
+
+def _run(cfg: TuneConfig, seeds, fitness_fn, fitness_args, progress: Progress | None, configs=None):
     """Run S colonies in one compiled program; return carry and per-seed histories.
 
     ``aca+adam`` runs the ACA for ``generations``, then projected Adam for ``adam.steps``
     from each seed's ACA best, continuing its best-so-far (so it is never worse than the
     ACA alone on the same seed); the histories are concatenated.
     """
+    configs = configs or [dataclasses.replace(cfg, seed=seed) for seed in seeds]
     if cfg.optimizer != "aca+adam":
         optimizer = optimizers.make(cfg)
-        carry = _init_carry(optimizer, np.asarray(seeds, np.uint32))
+        carry = _init_colonies(configs)
         return _run_chunks(cfg, optimizer, carry, len(seeds), fitness_fn, fitness_args, progress)
     aca_cfg = dataclasses.replace(cfg, optimizer="aca")
     aca = optimizers.make(aca_cfg)
-    carry = _init_carry(aca, np.asarray(seeds, np.uint32))
+    carry = _init_colonies([dataclasses.replace(c, optimizer="aca") for c in configs])
     carry, first, t1 = _run_chunks(aca_cfg, aca, carry, len(seeds), fitness_fn, fitness_args, progress)
     adam, init_at = optimizers.adam.make_adam(cfg.adam, cfg.encoding, cfg.adam.steps)
     polish = carry._replace(opt_state=jax.vmap(init_at)(jnp.asarray(carry.best_gains)))
@@ -386,6 +403,41 @@ def tune_seeds(
     """
     cfg = TuneConfig() if cfg is None else cfg
     seeds = _check_seeds(seeds)
+    return tune_many([dataclasses.replace(cfg, seed=seed) for seed in seeds], progress)
+
+
+def _check_many(configs) -> list[TuneConfig]:
+    configs = list(configs)
+    if not configs:
+        raise ValueError("configs=[] is invalid: must hold at least one TuneConfig")
+    first = configs[0]
+    for k, c in enumerate(configs):
+        if not isinstance(c, TuneConfig):
+            raise ValueError(f"configs[{k}]={c!r} is invalid: must be a TuneConfig")
+        _check_seeds([c.seed])
+        for f in dataclasses.fields(TuneConfig):
+            if f.name not in ("seed", "aca") and getattr(c, f.name) != getattr(first, f.name):
+                raise ValueError(
+                    f"configs[{k}].{f.name} differs from configs[0].{f.name}: colonies run together "
+                    "may differ only in seed and aca (its hyperparameters are traced state)"
+                )
+    return configs
+
+
+def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
+    """Tune one colony per configuration, all in one compiled program.
+
+    The configurations may differ in ``seed`` and in the ``aca`` section (the ACA keeps
+    alpha, beta, evaporation and Q in its state): a sensitivity study or many seeds of
+    many settings is one call. ``tune_many([cfg])[0]`` equals ``tune(cfg)``.
+
+    Args:
+        configs: TuneConfigs equal but for ``seed`` and ``aca``.
+        progress: called after each chunk as ``progress(done, total, best, mean)``.
+    """
+    configs = _check_many(configs)
+    cfg = configs[0]
+    seeds = [c.seed for c in configs]
     # Compile the final summary's program on the other core while the run compiles and runs.
     warm_up = threading.Thread(target=_warm_summaries, args=(cfg, len(seeds)), daemon=True)
     warm_up.start()
@@ -400,28 +452,20 @@ def tune_seeds(
             params, static = _rollout.sim_params(cfg, dtype=cfg.simulation.precision)
             key = jax.random.key(cfg.sensor.noise_seed)  # common to all seeds and candidates
             fitness_fn, fitness_args = _SimFitness(static), (params, key)
-        carry, histories, timing = _run(cfg, seeds, fitness_fn, fitness_args, progress)
+        carry, histories, timing = _run(cfg, seeds, fitness_fn, fitness_args, progress, configs)
     warm_up.join()
     best_gains = np.asarray(carry.best_gains)
     summaries = _evaluate.summarize(best_gains, cfg)
     robust_fitness = _evaluate.evaluate(best_gains, cfg) if cfg.robust.samples else None
     results = []
-    for s, seed in enumerate(seeds):
+    for s, config in enumerate(configs):
         summary = {k: np.asarray(v)[s].item() for k, v in summaries._asdict().items()}
         if robust_fitness is not None:  # fitness is the robust aggregate; summary the nominal run
             summary["nominal_fitness"] = summary["fitness"]
             summary["fitness"] = float(robust_fitness[s])
         gains = tuple(float(g) for g in np.asarray(carry.best_gains[s]))
         results.append(
-            TuneResult(
-                gains,
-                summary["fitness"],
-                histories[s],
-                timing,
-                dataclasses.replace(cfg, seed=seed),
-                summary,
-                _versions(),
-            )
+            TuneResult(gains, summary["fitness"], histories[s], timing, config, summary, _versions())
         )
     return results
 

@@ -37,12 +37,20 @@ class ACAState(NamedTuple):
         visibility: (layers, 10) eta, float32.
         best_path: (layers,) int32 digits of the best path so far (zeros before the first tell).
         best_fitness: () float32, +inf before the first tell.
+        alpha, beta, evaporation, q: () float32 hyperparameters. They are set by ``init`` from
+            the configuration and only read afterwards; keeping them in the state (as optax's
+            ``inject_hyperparams`` does) lets colonies with different settings share one
+            compiled program (``wfjax.tune_many``).
     """
 
     pheromone: jax.Array
     visibility: jax.Array
     best_path: jax.Array
     best_fitness: jax.Array
+    alpha: jax.Array
+    beta: jax.Array
+    evaporation: jax.Array
+    q: jax.Array
 
 
 def transition_log_probabilities(pheromone, visibility, alpha, beta):
@@ -81,19 +89,23 @@ def make_aca(aca, encoding, population: int) -> Optimizer:
     """Build the ACA for an ``ACAConfig``, an ``EncodingConfig`` and the number of ants."""
     layers = 3 * encoding.digits
     place_values = encoding.place_values
-    alpha, beta = float(aca.alpha), float(aca.beta)
 
     def init(key):
         del key
+        scalar = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
         return ACAState(
             pheromone=jnp.full((layers, NODES), aca.tau0, jnp.float32),
             visibility=jnp.full((layers, NODES), aca.eta0, jnp.float32),
             best_path=jnp.zeros((layers,), jnp.int32),
             best_fitness=jnp.asarray(jnp.inf, jnp.float32),
+            alpha=scalar(aca.alpha),
+            beta=scalar(aca.beta),
+            evaporation=scalar(aca.evaporation),
+            q=scalar(aca.q),
         )
 
     def ask(key, state):
-        log_p = transition_log_probabilities(state.pheromone, state.visibility, alpha, beta)
+        log_p = transition_log_probabilities(state.pheromone, state.visibility, state.alpha, state.beta)
         paths = roulette(key, log_p, population)
         return decode_digits(paths, place_values), paths
 
@@ -102,8 +114,8 @@ def make_aca(aca, encoding, population: int) -> Optimizer:
         improved = fitness[k] < state.best_fitness
         best_path = jnp.where(improved, paths[k], state.best_path)
         best_fitness = jnp.where(improved, fitness[k], state.best_fitness)
-        return ACAState(
-            pheromone=pheromone_update(state.pheromone, paths, best_path, aca.evaporation, aca.q),
+        return state._replace(
+            pheromone=pheromone_update(state.pheromone, paths, best_path, state.evaporation, state.q),
             visibility=visibility_update(state.visibility, best_path),
             best_path=best_path,
             best_fitness=best_fitness.astype(jnp.float32),
