@@ -114,12 +114,14 @@ def reproduce(seeds: int = 30, generations: int = 300, cfg: TuneConfig | None = 
         start = time.perf_counter()
         results = _tune.tune_seeds(dataclasses.replace(cfg, optimizer=name), seed_list, progress)
         wall = time.perf_counter() - start
-        single = _tune.tune(dataclasses.replace(cfg, optimizer=name, generations=min(generations, 100)))
+        # Per-generation time of one colony: median of 5 runs after a compiling one.
+        timed = dataclasses.replace(cfg, optimizer=name, generations=min(generations, 100))
+        per_generation = [_tune.tune(timed).timing.ms_per_generation for _ in range(6)][1:]
         out[name] = {
             "rows": _per_seed(results, cfg),
             "best_fitness": np.stack([r.history.best_fitness for r in results]).tolist(),
             "wall_s": wall,
-            "ms_per_generation": single.timing.ms_per_generation,
+            "ms_per_generation": float(np.median(per_generation)),
         }
         out[name]["results"] = results
     out["claims"] = _claims(out)
@@ -276,6 +278,13 @@ def write_report(out: dict, folder, command: str) -> None:
             f"| {c['claim']} | {c['paper']} | {_fmt(c['aca'], c['unit'])} | "
             f"{_fmt(c['ga'], c['unit'])} | {p} | {eff} | {'yes' if c['holds'] else 'no'} |"
         )
+    aca_ms, ga_ms = out["aca"]["ms_per_generation"], out["ga"]["ms_per_generation"]
+    lines += [
+        "",
+        f"Per generation wfjax's ACA takes {aca_ms:.2f} ms and its GA {ga_ms:.2f} ms ({ga_ms / aca_ms:.1f}x, "
+        "median of 5 runs of one colony); the paper reports 11.2x. Scoring the 50 robots dominates both, so",
+        "the paper's gap says more about its implementation than about the algorithms.",
+    ]
     lines += [
         "",
         "## Beyond the paper: ACOR, the continuous ant colony, with the same evaluations",
