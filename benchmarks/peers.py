@@ -15,33 +15,29 @@ import math
 
 import numpy as np
 
+from wfjax._rollout import wall_arrays
+
 
 def flat_params(cfg, dtype=np.float64) -> dict:
     """Everything the peers need from a TuneConfig, as NumPy arrays and floats."""
     geo = cfg.geometry
-    walls = np.asarray(geo.walls, dtype=np.float64)
-    vec = walls[:, 1] - walls[:, 0]
-    length = np.linalg.norm(vec, axis=-1)
-    followed = np.zeros(len(walls))
-    followed[geo.followed] = 1.0
-    arc = np.zeros(len(walls))
-    arc[geo.followed] = np.concatenate([[0.0], np.cumsum(length[geo.followed])[:-1]])
+    w = wall_arrays(geo)
     r, s, c, m = cfg.robot, cfg.sensor, cfg.controller, cfg.simulation
     worst_error = max(s.max_range - c.setpoint, c.setpoint)
     if m.objective not in ("mse", "rmse"):
         raise ValueError("the peers implement the mse objective only")
     return {
-        "wall_start": walls[:, 0].astype(dtype),
-        "wall_vec": vec.astype(dtype),
-        "wall_inv_len2": (1.0 / length**2).astype(dtype),
-        "followed": followed.astype(dtype),
-        "wall_arc": arc.astype(dtype),
-        "wall_len": length.astype(dtype),
+        "wall_start": w["start"].astype(dtype),
+        "wall_vec": w["vec"].astype(dtype),
+        "wall_inv_len2": (1.0 / w["length"] ** 2).astype(dtype),
+        "followed": w["followed"].astype(dtype),
+        "wall_arc": w["arc"].astype(dtype),
+        "wall_len": w["length"].astype(dtype),
         "ray_cos": np.cos(s.angles).astype(dtype),
         "ray_sin": np.sin(s.angles).astype(dtype),
         "scalars": np.array(
             [
-                float(length[geo.followed].sum()) if geo.closed else 0.0,  # 0 loop length
+                w["loop"],  # 0 loop length
                 *geo.start,  # 1-3
                 s.max_range,  # 4
                 r.speed,  # 5

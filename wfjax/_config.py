@@ -73,6 +73,17 @@ def _choice(name: str, value: Any, options: tuple[str, ...]) -> str:
     return value
 
 
+def _triple(name: str, value: Any, allowed: str) -> tuple[float, float, float]:
+    """Check three finite numbers; return them as a tuple of floats."""
+    try:
+        triple = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        triple = ()
+    if len(triple) != 3 or not all(math.isfinite(v) for v in triple):
+        _fail(name, value, allowed)
+    return triple
+
+
 def _points(name: str, value: Any, min_points: int) -> tuple[tuple[float, float], ...]:
     try:
         arr = np.asarray(value, dtype=np.float64)
@@ -126,12 +137,7 @@ class CourseConfig:
             extra.append(pts)
         object.__setattr__(self, "extra_walls", tuple(extra))
         if self.start is not None:
-            try:
-                start = tuple(float(v) for v in self.start)
-            except (TypeError, ValueError):
-                start = ()
-            if len(start) != 3 or not all(math.isfinite(v) for v in start):
-                _fail("course.start", self.start, "three finite numbers (x cm, y cm, theta rad)")
+            start = _triple("course.start", self.start, "three finite numbers (x cm, y cm, theta rad)")
             object.__setattr__(self, "start", start)
         walls = self.walls
         lengths = np.linalg.norm(walls[:, 1] - walls[:, 0], axis=-1)
@@ -426,13 +432,9 @@ class AdamConfig:
         _choice("adam.schedule", self.schedule, ("constant", "cosine", "exponential"))
         _integer("adam.steps", self.steps, 1)
         if self.start is not None:
-            try:
-                start = tuple(float(v) for v in self.start)
-            except (TypeError, ValueError):
-                start = ()
-            if len(start) != 3 or not all(math.isfinite(v) for v in start):
-                _fail("adam.start", self.start, "three finite gains (Kp, Ki, Kd)")
-            object.__setattr__(self, "start", start)
+            object.__setattr__(
+                self, "start", _triple("adam.start", self.start, "three finite gains (Kp, Ki, Kd)")
+            )
 
 
 @dataclass(frozen=True)
@@ -460,16 +462,10 @@ class RobustConfig:
         for k, name in enumerate(courses):
             _choice(f"robust.courses[{k}]", name, _course.PRESETS)
         object.__setattr__(self, "courses", courses)
-        try:
-            jitter = tuple(float(v) for v in self.start_jitter)
-        except (TypeError, ValueError):
-            jitter = ()
-        if len(jitter) != 3 or not all(math.isfinite(v) and v >= 0 for v in jitter):
-            _fail(
-                "robust.start_jitter",
-                self.start_jitter,
-                "three finite numbers >= 0 (dx cm, dy cm, dtheta rad)",
-            )
+        allowed = "three finite numbers >= 0 (dx cm, dy cm, dtheta rad)"
+        jitter = _triple("robust.start_jitter", self.start_jitter, allowed)
+        if min(jitter) < 0:
+            _fail("robust.start_jitter", self.start_jitter, allowed)
         object.__setattr__(self, "start_jitter", jitter)
         _number("robust.speed_jitter", self.speed_jitter, 0.0, 1.0, high_open=True)
         _choice("robust.aggregate", self.aggregate, ("mean", "worst", "cvar"))

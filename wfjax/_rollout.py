@@ -138,9 +138,10 @@ def sim_params(cfg, dtype=jnp.float32) -> tuple[SimParams, RolloutStatic]:
     )
 
 
-@functools.lru_cache(maxsize=32)
-def _sim_params(course, robot, sensor, controller, simulation, dtype):
-    geo = course.geometry(controller.setpoint)
+def wall_arrays(geo) -> dict:
+    """NumPy float64 per-wall constants of a CourseGeometry: ``start`` (W, 2), ``vec`` (W, 2),
+    ``length`` (W,), ``followed`` (W,) 0/1, ``arc`` (W,) arc length of the followed wall at
+    each wall's start, and ``loop``, the length of a closed followed wall (0 if open), cm."""
     walls = np.asarray(geo.walls, dtype=np.float64)
     vec = walls[:, 1] - walls[:, 0]
     length = np.linalg.norm(vec, axis=-1)
@@ -149,19 +150,33 @@ def _sim_params(course, robot, sensor, controller, simulation, dtype):
     arc = np.zeros(len(walls))
     arc[geo.followed] = np.concatenate([[0.0], np.cumsum(length[geo.followed])[:-1]])
     loop = float(length[geo.followed].sum()) if geo.closed else 0.0
+    return {
+        "start": walls[:, 0],
+        "vec": vec,
+        "length": length,
+        "followed": followed,
+        "arc": arc,
+        "loop": loop,
+    }
+
+
+@functools.lru_cache(maxsize=32)
+def _sim_params(course, robot, sensor, controller, simulation, dtype):
+    geo = course.geometry(controller.setpoint)
+    w = wall_arrays(geo)
     r, s, c, m = robot, sensor, controller, simulation
 
     def arr(v):
         return jnp.asarray(v, dtype=dtype)
 
     params = SimParams(
-        wall_start=arr(walls[:, 0]),
-        wall_vec=arr(vec),
-        wall_inv_len2=arr(1.0 / length**2),
-        followed=arr(followed),
-        wall_arc=arr(arc),
-        wall_len=arr(length),
-        loop_length=arr(loop),
+        wall_start=arr(w["start"]),
+        wall_vec=arr(w["vec"]),
+        wall_inv_len2=arr(1.0 / w["length"] ** 2),
+        followed=arr(w["followed"]),
+        wall_arc=arr(w["arc"]),
+        wall_len=arr(w["length"]),
+        loop_length=arr(w["loop"]),
         start=arr(geo.start),
         ray_angles=arr(s.angles),
         max_range=arr(s.max_range),
