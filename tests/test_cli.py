@@ -114,3 +114,16 @@ def test_python_dash_m_entry_point(tmp_path):
     assert proc.stderr.strip() == (
         "wfjax: error: optimizer='nope' is invalid: must be one of ('aca', 'acor', 'adam', 'ga', 'aca+adam')"
     )
+
+
+def test_tune_with_robust_and_acor_from_a_config_file(tmp_path, capsys):
+    path = tmp_path / "robust.toml"
+    path.write_text(
+        'optimizer = "acor"\ngenerations = 3\n[robust]\nsamples = 2\ncourses = ["rectangle"]\n'
+        'aggregate = "worst"\n'
+    )
+    code, out, err = run(capsys, "tune", "--config", str(path), "--out", str(tmp_path / "o"))
+    assert code == 0, err
+    assert "ACOR on l_room" in out and "(mse, worst over 2 scenarios)" in out
+    result = wfjax.TuneResult.from_json(tmp_path / "o" / "result.json")
+    assert result.config.robust.samples == 2 and "nominal_fitness" in result.summary

@@ -8,6 +8,7 @@ ask -> score all candidates in one vmapped call -> tell, inside the compiled sca
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import dataclasses
 import functools
@@ -129,7 +130,8 @@ def _chunk(carry, first, fitness_args, optimizer, fitness_fn, length):
 
 
 _chunk_jit = jax.jit(_chunk, static_argnames=("optimizer", "fitness_fn", "length"))
-_COMPILED: dict = {}
+_COMPILED: collections.OrderedDict = collections.OrderedDict()  # LRU of compiled chunks
+_COMPILED_MAX = 32
 
 
 def _compiled_chunk(carry, first, fitness_args, optimizer, fitness_fn, length):
@@ -139,12 +141,15 @@ def _compiled_chunk(carry, first, fitness_args, optimizer, fitness_fn, length):
     )
     cache_key = (optimizer, fitness_fn, length, str(signature), jax.config.jax_enable_x64)
     if cache_key in _COMPILED:
+        _COMPILED.move_to_end(cache_key)
         return _COMPILED[cache_key], 0.0
     start = time.perf_counter()
     executable = _chunk_jit.lower(
         carry, first, fitness_args, optimizer=optimizer, fitness_fn=fitness_fn, length=length
     ).compile()
     _COMPILED[cache_key] = executable
+    while len(_COMPILED) > _COMPILED_MAX:  # user functions passed to minimize are new keys each time
+        _COMPILED.popitem(last=False)
     return executable, time.perf_counter() - start
 
 

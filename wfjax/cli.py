@@ -56,8 +56,15 @@ def format_gains(gains, cfg) -> str:
     return " ".join(parts)
 
 
+def objective_label(cfg) -> str:
+    """'mse', or 'mse, cvar over 12 scenarios' for robust tuning."""
+    if not cfg.robust.samples:
+        return cfg.simulation.objective
+    return f"{cfg.simulation.objective}, {cfg.robust.aggregate} over {cfg.robust.samples} scenarios"
+
+
 def describe_run(summary: dict, cfg) -> str:
-    """One line: collision, wall loss and progress of a run."""
+    """One line: collision, wall loss and progress of a run (the nominal course's, when robust)."""
     from wfjax import lap_length
 
     lap = lap_length(cfg)
@@ -84,7 +91,7 @@ def _tune_one(cfg):
     print(
         f"{cfg.optimizer.upper()} on {cfg.course.preset}, seed {cfg.seed}: {format_gains(result.gains, cfg)}"
     )
-    print(f"fitness {result.fitness:.4f} ({cfg.simulation.objective}); {describe_run(result.summary, cfg)}")
+    print(f"fitness {result.fitness:.4f} ({objective_label(cfg)}); {describe_run(result.summary, cfg)}")
     print(f"compile {t.compile_s:.2f} s, run {t.run_s:.2f} s ({t.ms_per_generation:.2f} ms per generation)")
     return result
 
@@ -149,7 +156,7 @@ def comparison_table(results) -> str:
         rows.append(f"| {name} | " + " | ".join(cells) + " |")
 
     row("gains", [format_gains(r.gains, r.config) for r in results])
-    row(f"fitness ({results[0].config.simulation.objective})", [f"{r.fitness:.4f}" for r in results])
+    row(f"fitness ({objective_label(results[0].config)})", [f"{r.fitness:.4f}" for r in results])
     row("true-distance MSE (cm^2)", [f"{r.summary['true_mse']:.3f}" for r in results])
     row("run", [describe_run(r.summary, r.config) for r in results])
     from wfjax._reproduce import first_within
