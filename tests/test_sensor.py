@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 from wfjax import _sensor, reference
 from wfjax._course import point_segment_distance, preset_geometry
 
-L_ROOM = preset_geometry("l_room", "right", 20.0).walls
-CORRIDOR = preset_geometry("corridor", "right", 20.0).walls
+L_ROOM = preset_geometry("l_room", 20.0).walls
+CORRIDOR = preset_geometry("corridor", 20.0).walls
 MAX_RANGE = 150.0
 
 

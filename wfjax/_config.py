@@ -148,21 +148,11 @@ class CourseConfig:
     def geometry(self, distance: float = 20.0) -> _course.CourseGeometry:
         """Walls, followed wall and default start pose ``distance`` cm off the wall."""
         if self.preset != "custom":
-            geo = _course.preset_geometry(self.preset, "right", distance)
+            geo = _course.preset_geometry(self.preset, distance)
         elif self.polygon is not None:
-            verts = np.asarray(self.polygon, dtype=np.float64)
-            if _course.signed_area(verts) < 0:
-                verts = verts[::-1].copy()
-            walls = _course.polygon_walls(verts)
-            geo = _course.CourseGeometry(
-                walls, np.arange(len(walls)), True, _course.start_on_first_segment(verts, "right", distance)
-            )
+            geo = _course.room_geometry(self.polygon, distance)
         else:
-            verts = np.asarray(self.polyline, dtype=np.float64)
-            walls = _course.polyline_walls(verts)
-            geo = _course.CourseGeometry(
-                walls, np.arange(len(walls)), False, _course.start_on_first_segment(verts, "right", distance)
-            )
+            geo = _course.wall_geometry(self.polyline, distance)
         if self.extra_walls:
             geo = geo._replace(walls=np.concatenate([geo.walls, np.asarray(self.extra_walls)]))
         if self.start is not None:

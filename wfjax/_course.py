@@ -90,59 +90,50 @@ def point_in_polygon(point: np.ndarray, vertices: np.ndarray) -> bool:
     return inside
 
 
-def start_on_first_segment(
-    vertices: np.ndarray, side: str, distance: float, fraction: float = 0.25
-) -> np.ndarray:
-    """A pose ``distance`` cm beside the first segment, driving along the wall.
-
-    With ``side="right"`` the robot drives from vertex 0 towards vertex 1 with the
-    wall on its right, i.e. it stands to the left of the segment.
-    """
+def start_on_first_segment(vertices: np.ndarray, distance: float, fraction: float = 0.25) -> np.ndarray:
+    """A pose ``distance`` cm beside the first segment, driving from vertex 0 towards
+    vertex 1 with the wall on its right (it stands to the left of the segment)."""
     a, b = vertices[0], vertices[1]
     along = (b - a) / np.linalg.norm(b - a)
     left = np.array([-along[1], along[0]])
-    sign = 1.0 if side == "right" else -1.0
-    heading = along if side == "right" else -along
-    position = a + fraction * (b - a) + sign * distance * left
-    return np.array([position[0], position[1], math.atan2(heading[1], heading[0])])
+    position = a + fraction * (b - a) + distance * left
+    return np.array([position[0], position[1], math.atan2(along[1], along[0])])
 
 
-def _room(vertices: list[tuple[float, float]], side: str, distance: float) -> CourseGeometry:
+def room_geometry(vertices, distance: float) -> CourseGeometry:
+    """A closed room from its (V, 2) vertices (either orientation; stored counter-clockwise)."""
     verts = np.asarray(vertices, dtype=np.float64)
     if signed_area(verts) < 0:
         verts = verts[::-1].copy()
     walls = polygon_walls(verts)
-    return CourseGeometry(
-        walls=walls,
-        followed=np.arange(len(walls)),
-        closed=True,
-        start=start_on_first_segment(verts, side, distance),
-    )
+    return CourseGeometry(walls, np.arange(len(walls)), True, start_on_first_segment(verts, distance))
 
 
-def preset_geometry(name: str, side: str, distance: float) -> CourseGeometry:
-    """Geometry of a named preset course.
+def wall_geometry(vertices, distance: float) -> CourseGeometry:
+    """An open followed wall from its (V, 2) polyline vertices, driven from the first one."""
+    verts = np.asarray(vertices, dtype=np.float64)
+    walls = polyline_walls(verts)
+    return CourseGeometry(walls, np.arange(len(walls)), False, start_on_first_segment(verts, distance))
 
-    Args:
-        name: one of ``PRESETS``.
-        side: ``"right"`` or ``"left"``, the side the followed wall is on.
-        distance: distance of the start pose from the followed wall, cm.
+
+def preset_geometry(name: str, distance: float) -> CourseGeometry:
+    """Geometry of a named preset course, the start pose ``distance`` cm off the followed wall.
+
+    The robot follows the wall on its right (left-wall following: mirror the course).
     """
     if name == "straight":
         wall = np.array([[[-100.0, 0.0], [1500.0, 0.0]]])
-        y = distance if side == "right" else -distance
-        return CourseGeometry(wall, np.array([0]), False, np.array([0.0, y, 0.0]))
+        return CourseGeometry(wall, np.array([0]), False, np.array([0.0, distance, 0.0]))
     if name == "rectangle":
-        return _room([(0, 0), (200, 0), (200, 150), (0, 150)], side, distance)
+        return room_geometry([(0, 0), (200, 0), (200, 150), (0, 150)], distance)
     if name == "l_room":
-        return _room([(0, 0), (200, 0), (200, 100), (100, 100), (100, 200), (0, 200)], side, distance)
+        return room_geometry([(0, 0), (200, 0), (200, 100), (100, 100), (100, 200), (0, 200)], distance)
     if name == "corridor":
         centre = np.array([(-60, 0), (250, 0), (250, 200), (550, 200), (550, 0), (1000, 0)], dtype=np.float64)
         width = 80.0
-        sign = 1.0 if side == "right" else -1.0
-        followed = offset_polyline(centre, -sign * width / 2)
-        opposite = offset_polyline(centre, sign * width / 2)
+        followed = offset_polyline(centre, -width / 2)  # on the right of the driving direction
+        opposite = offset_polyline(centre, width / 2)
         walls = np.concatenate([polyline_walls(followed), polyline_walls(opposite)])
-        start = np.array([0.0, -sign * (width / 2 - distance), 0.0])
+        start = np.array([0.0, -(width / 2 - distance), 0.0])
         return CourseGeometry(walls, np.arange(len(centre) - 1), False, start)
     raise ValueError(f"course.preset={name!r} is not a preset; choose one of {PRESETS}")
