@@ -30,9 +30,11 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).parent.parent / "tests"))  # the slow NumPy reference
 import peers  # noqa: E402
+import reference  # noqa: E402
 
-from wfjax import _evaluate, _rollout, reference  # noqa: E402
+from wfjax import objective  # noqa: E402
 
 # The paper (Results, last paragraph): "Elapsed time for each generation is 5.375713 second for
 # ACA-based Controller and 60.441706 second for GA-based PID Controller", MATLAB on a 2.3 GHz
@@ -149,19 +151,19 @@ def regular_room(sides, radius=150.0):
 
 def evaluate_ms(cfg, population, repeats):
     gains = np.random.default_rng(0).uniform(0, 1, (population, 3)).astype(np.float32)
-    params, static = _rollout.sim_params(cfg)
-    key = jax.random.key(0)
-    fn = lambda: _evaluate._summaries(jnp.asarray(gains), params, static, key).fitness.block_until_ready()  # noqa: E731
+    obj, args = objective.nominal(cfg)
+    fn = lambda: objective.fitness(obj, jnp.asarray(gains), args).block_until_ready()  # noqa: E731
     return median_ms(fn, repeats)
 
 
 def fitness_path_temp_bytes(cfg, population=50, record=False):
-    params, static = _rollout.sim_params(cfg)
+    params, static = wfjax.sim.sim_params(cfg)
     gains = jnp.zeros((population, 3), jnp.float32)
     if record:
-        fn = jax.jit(lambda g: jax.vmap(lambda x: _rollout.rollout(x, params, static, record=True))(g))
+        fn = jax.jit(lambda g: jax.vmap(lambda x: wfjax.sim.rollout(x, params, static, record=True))(g))
     else:
-        fn = jax.jit(lambda g: _evaluate.batch_summaries(g, params, static, jax.random.key(0)).fitness)
+        obj, args = objective.nominal(cfg)
+        fn = jax.jit(lambda g: obj.fitness(g, args))
     analysis = fn.lower(gains).compile().memory_analysis()
     return int(analysis.temp_size_in_bytes + analysis.output_size_in_bytes)
 

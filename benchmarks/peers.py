@@ -3,10 +3,10 @@
 - ``numba_fitness``: a hand-written numba loop, ``parallel=True`` over candidates,
   ``fastmath=True``: the strongest compiled peer.
 - ``numpy_fitness``: the same simulation vectorised over candidates with NumPy.
-- ``wfjax.reference.rollout``: one candidate at a time in plain Python (how MATLAB code
+- ``tests/reference.py``'s ``rollout``: one candidate at a time in plain Python (how MATLAB code
   of this kind is written); the benchmark times a sample and scales.
 
-All follow the semantics documented in ``wfjax._rollout`` exactly.
+All follow the semantics documented in ``wfjax.sim.rollout`` exactly.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from wfjax._rollout import wall_arrays
+from wfjax.sim import wall_arrays
 
 
 def flat_params(cfg, dtype=np.float64) -> dict:

@@ -23,7 +23,7 @@ wfjax.use_cpu_cores()
 
 import numpy as np  # noqa: E402
 
-from wfjax import _robust  # noqa: E402
+from wfjax import robust as _robust  # noqa: E402
 
 HELD_OUT_ROOMS = {
     "notched room": ((0, 0), (260, 0), (260, 160), (160, 160), (160, 110), (100, 110), (100, 160), (0, 160)),

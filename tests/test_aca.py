@@ -42,11 +42,16 @@ def test_roulette_picks_the_first_node_whose_cumulative_probability_exceeds_r():
 
 def test_one_generation_of_eqs_13_to_17_by_hand():
     # One digit per gain: 3 layers. Two ants; ant 1 is better, so best = (3, 0, 9).
-    enc = wfjax.EncodingConfig(digits=1)
-    opt = aca.make_aca(wfjax.ACAConfig(evaporation=0.1, q=0.5), enc, 2)
-    state = opt.init(jax.random.key(0))
+    cfg = wfjax.TuneConfig(
+        population=2,
+        encoding=wfjax.EncodingConfig(digits=1),
+        aca=wfjax.ACAConfig(evaporation=0.1, q=0.5),
+        ga=wfjax.GAConfig(elitism=1, tournament_size=2),
+    )
+    opt, params = wfjax.optimizers.make(cfg), wfjax.optimizers.params(cfg)
+    state = opt.init(jax.random.key(0), params)
     paths = jnp.array([[3, 5, 7], [3, 0, 9]], jnp.int32)
-    state = opt.tell(state, paths, jnp.array([2.0, 1.0]))
+    state = opt.tell(state, paths, jnp.array([2.0, 1.0]), params)
     np.testing.assert_array_equal(np.asarray(state.best_path), [3, 0, 9])
     assert float(state.best_fitness) == 1.0
     # eta = 1 + (10 - |j - best_i|) / 10
@@ -63,7 +68,7 @@ def test_one_generation_of_eqs_13_to_17_by_hand():
     want[2, 9] += 0.5
     np.testing.assert_allclose(np.asarray(state.pheromone), want, rtol=1e-6)
     # Decoding eq. (11) with the reported preset (first digit at 10^-1): 0.3, 0.0, 0.9
-    gains, _ = opt.ask(jax.random.key(1), state)
+    gains, _ = opt.ask(jax.random.key(1), state, params)
     chex.assert_shape(gains, (2, 3))
 
 
@@ -71,9 +76,9 @@ def test_decode_eq11_both_presets():
     digits = jnp.array([[4, 2, 5, 4, 6, 3, 5, 1, 3, 7, 6, 4, 3, 5, 4]], jnp.int32)  # Fig. 5
     eq11 = wfjax.EncodingConfig(preset="eq11")
     reported = wfjax.EncodingConfig()
-    g = np.asarray(wfjax.optimizers.base.decode_digits(digits, eq11.place_values))[0]
+    g = np.asarray(wfjax.optimizers.encoding.decode_digits(digits, eq11.place_values))[0]
     np.testing.assert_allclose(g, [4.2546, 3.5137, 6.4354], rtol=1e-6)
-    g = np.asarray(wfjax.optimizers.base.decode_digits(digits, reported.place_values))[0]
+    g = np.asarray(wfjax.optimizers.encoding.decode_digits(digits, reported.place_values))[0]
     np.testing.assert_allclose(g, [0.42546, 0.35137, 0.64354], rtol=1e-6)
 
 

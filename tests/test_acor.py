@@ -27,13 +27,14 @@ def test_spreads_by_hand():
 
 
 def test_tell_keeps_the_k_best_sorted():
-    opt = acor.make_acor(wfjax.ACORConfig(archive_size=3), wfjax.EncodingConfig(), 4)
-    state = opt.init(jax.random.key(0))
+    cfg = wfjax.TuneConfig(optimizer="acor", population=4, acor=wfjax.ACORConfig(archive_size=3))
+    opt, params = wfjax.optimizers.make(cfg), wfjax.optimizers.params(cfg)
+    state = opt.init(jax.random.key(0), params)
     gains = jnp.array([[0.1] * 3, [0.2] * 3, [0.3] * 3, [0.4] * 3])
-    state = opt.tell(state, gains, jnp.array([4.0, 1.0, 3.0, 2.0]))
+    state = opt.tell(state, gains, jnp.array([4.0, 1.0, 3.0, 2.0]), params)
     np.testing.assert_allclose(np.asarray(state.fitness), [1.0, 2.0, 3.0])
     np.testing.assert_allclose(np.asarray(state.archive[:, 0]), [0.2, 0.4, 0.3])
-    new, _ = opt.ask(jax.random.key(1), state)
+    new, _ = opt.ask(jax.random.key(1), state, params)
     assert float(new.min()) >= 0.0 and float(new.max()) <= 0.99999 + 1e-6
 
 

@@ -80,7 +80,8 @@ def test_config_errors_exit_2_with_one_line(tmp_path, capsys, toml, message):
         (["tune", "--config", "missing.toml"], "config file not found: missing.toml"),
         (
             ["tune", "--optimizer", "pso"],
-            "optimizer='pso' is invalid: must be one of ('aca', 'acor', 'adam', 'ga', 'aca+adam')",
+            "optimizer='pso' is invalid: must be one of ('aca', 'acor', 'adam', 'ga') "
+            "or a chain such as 'aca+adam'",
         ),
         (["tune", "--seed", "abc"], "argument --seed: invalid int value: 'abc'"),
         (["tune", "--generations", "-5"], "generations=-5 is invalid"),
@@ -112,7 +113,8 @@ def test_python_dash_m_entry_point(tmp_path):
     )
     assert proc.returncode == 2
     assert proc.stderr.strip() == (
-        "wfjax: error: optimizer='nope' is invalid: must be one of ('aca', 'acor', 'adam', 'ga', 'aca+adam')"
+        "wfjax: error: optimizer='nope' is invalid: must be one of ('aca', 'acor', 'adam', 'ga') "
+        "or a chain such as 'aca+adam'"
     )
 
 

@@ -106,7 +106,7 @@ def test_defaults_and_public_fields():
     cfg = wfjax.TuneConfig()
     assert (cfg.optimizer, cfg.seed, cfg.population, cfg.generations) == ("aca", 0, 50, 300)
     assert cfg.course.walls.shape == (6, 2, 2)
-    assert cfg.sensor.angles.shape == (7,)
+    assert len(cfg.sensor.angles) == 7 and isinstance(cfg.sensor.angles, tuple)
     assert cfg.sensor.max_range == 100.0
     assert cfg.encoding.digits == 5
     assert cfg.encoding.leading_exponent == (-1, -1, -1)

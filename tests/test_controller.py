@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from wfjax import _controller
+from wfjax.sim import controller as _controller
 
 
 def run(errors, gains, dt, integral_limit=1e9, output_limit=1e9, derivative_filter=0.0):

@@ -10,15 +10,17 @@ from wfjax.optimizers import ga
 
 
 def make(population=10, **kwargs):
-    return ga.make_ga(wfjax.GAConfig(**kwargs), wfjax.EncodingConfig(), population)
+    """(Optimizer, params) of the GA with ``kwargs`` for its section."""
+    cfg = wfjax.TuneConfig(optimizer="ga", population=population, ga=wfjax.GAConfig(**kwargs))
+    return wfjax.optimizers.make(cfg), wfjax.optimizers.params(cfg)
 
 
 def test_elitism_keeps_the_best_unchanged():
-    opt = make(population=10, elitism=2, mutation_rate=1.0)  # every non-elite gene mutates
-    state = opt.init(jax.random.key(0))
+    opt, params = make(population=10, elitism=2, mutation_rate=1.0)  # every non-elite gene mutates
+    state = opt.init(jax.random.key(0), params)
     fitness = jnp.arange(10.0)[::-1]  # member 9 is best, then 8
-    state = opt.tell(state, state.genomes, fitness)
-    _, children = opt.ask(jax.random.key(1), state)
+    state = opt.tell(state, state.genomes, fitness, params)
+    _, children = opt.ask(jax.random.key(1), state, params)
     np.testing.assert_array_equal(np.asarray(children[0]), np.asarray(state.genomes[9]))
     np.testing.assert_array_equal(np.asarray(children[1]), np.asarray(state.genomes[8]))
 
@@ -64,8 +66,8 @@ def test_ga_converges_on_a_quadratic_within_bounds(encoding):
 
 
 def test_real_mutation_respects_bounds():
-    opt = make(population=64, encoding="real", mutation_rate=1.0, mutation_scale=10.0)
-    state = opt.init(jax.random.key(0))
-    state = opt.tell(state, state.genomes, jnp.zeros(64))
-    gains, _ = opt.ask(jax.random.key(1), state)
+    opt, params = make(population=64, encoding="real", mutation_rate=1.0, mutation_scale=10.0)
+    state = opt.init(jax.random.key(0), params)
+    state = opt.tell(state, state.genomes, jnp.zeros(64), params)
+    gains, _ = opt.ask(jax.random.key(1), state, params)
     assert float(gains.min()) >= 0.0 and float(gains.max()) <= 0.99999 + 1e-6

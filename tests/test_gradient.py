@@ -97,3 +97,22 @@ def test_aca_plus_adam_polishes_a_quadratic():
 def test_adam_config_errors(field, value, message):
     with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
         wfjax.AdamConfig(**{field: value})
+
+
+def test_gradient_with_robust_differentiates_the_aggregate():
+    # Regression: value_and_gradient used to differentiate the nominal course even with [robust].
+    robust = dataclasses.replace(
+        SMOOTH,
+        course=wfjax.CourseConfig(preset="straight", start=(0.0, 33.0, 0.0)),
+        robust=wfjax.RobustConfig(samples=3, start_jitter=(0.0, 2.0, 0.05), aggregate="mean"),
+    )
+    g = np.array([0.2, 0.02, 0.3])
+    fitness, grad = wfjax.value_and_gradient(g, robust)
+    assert fitness[0] == wfjax.evaluate(g, robust)[0]  # the aggregate, not the nominal run
+    assert fitness[0] != wfjax.summarize(g, robust).fitness[0]
+    h = 1e-5
+    fd = [
+        (wfjax.evaluate(g + h * e, robust)[0] - wfjax.evaluate(g - h * e, robust)[0]) / (2 * h)
+        for e in np.eye(3)
+    ]
+    np.testing.assert_allclose(grad[0], fd, rtol=1e-5, atol=1e-7)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import wfjax
-from wfjax import _robot
+from wfjax.sim import robot as _robot
 
 
 def test_wheel_speed_relations_are_the_standard_ones():

@@ -38,7 +38,7 @@ angles = [-1.5708, 0.0]
     assert cfg.aca.beta == 2.0 and cfg.aca.alpha == 1.0
     assert cfg.ga.encoding == "real"
     assert cfg.course.walls.shape == (4, 2, 2)
-    assert cfg.sensor.angles.tolist() == [-1.5708, 0.0]
+    assert cfg.sensor.angles == (-1.5708, 0.0)
     assert wfjax.TuneConfig.from_dict(cfg.to_dict()) == cfg
 
 

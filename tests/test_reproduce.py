@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 import wfjax
-from wfjax import _reproduce, stats
+from wfjax.report import metrics as report_metrics
+from wfjax.report import reproduce as _reproduce
+from wfjax.report import stats
 
 
 def test_rankdata_ties_get_average_ranks():
@@ -39,21 +41,22 @@ def test_mann_whitney_detects_a_shift():
 
 
 def test_first_within():
-    assert _reproduce.first_within([10.0, 5.0, 2.01, 2.0, 2.0]) == 3
-    assert _reproduce.first_within([3.0, 3.0]) == 1
+    assert report_metrics.first_within([10.0, 5.0, 2.01, 2.0, 2.0]) == 3
+    assert report_metrics.first_within([3.0, 3.0]) == 1
 
 
 def test_corner_metrics_on_a_known_run():
     cfg = wfjax.TuneConfig()
     traj = wfjax.simulate((0.3, 0.0, 0.3), cfg)
-    metrics = _reproduce.corner_metrics(traj, cfg)
+    metrics = report_metrics.corner_metrics(traj, cfg)
     assert metrics["corner_visits"] >= 6  # six corners in a lap of the L-shaped room
     near = np.abs(traj.error) > 0
     assert 0 < metrics["corner_peak_error"] <= np.abs(traj.error[near]).max()
     assert metrics["omega_variation"] == pytest.approx(np.abs(np.diff(traj.omega)).sum())
     straight = wfjax.TuneConfig(course=wfjax.CourseConfig(preset="straight"))
     assert (
-        _reproduce.corner_metrics(wfjax.simulate((0.3, 0.0, 0.3), straight), straight)["corner_visits"] == 0
+        report_metrics.corner_metrics(wfjax.simulate((0.3, 0.0, 0.3), straight), straight)["corner_visits"]
+        == 0
     )
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import wfjax
-from wfjax import _robust
+from wfjax import robust as _robust
 
 ROBUST = wfjax.RobustConfig(
     samples=6, courses=("l_room", "rectangle", "corridor"), start_jitter=(5.0, 5.0, 0.2), speed_jitter=0.2

@@ -7,10 +7,11 @@ import chex
 import jax
 import numpy as np
 import pytest
+import reference  # tests/reference.py
 from conftest import GOOD_GAINS
 
 import wfjax
-from wfjax import _evaluate, reference
+from wfjax import objective
 
 DEFAULT = wfjax.TuneConfig()
 # In the middle of the 200 x 150 cm room with a 50 cm sensor: every ray misses.
@@ -86,18 +87,18 @@ def test_batch_equals_singles_bit_identical_and_no_recompile():
     np.testing.assert_array_equal(batch, singles)
     np.testing.assert_array_equal(batch[:3], np.asarray(wfjax.evaluate(gains[:3], DEFAULT)))
     np.testing.assert_array_equal(batch, np.asarray(wfjax.evaluate(gains, DEFAULT)))
-    compiled = _evaluate._summaries._cache_size()
+    compiled = objective.compiled_summaries._cache_size()
     wfjax.evaluate(gains * 0.5, DEFAULT)
     wfjax.evaluate(gains + 0.1, dataclasses.replace(DEFAULT, seed=3))
-    assert _evaluate._summaries._cache_size() == compiled
+    assert objective.compiled_summaries._cache_size() == compiled
 
 
 def test_no_retrace_for_new_values_of_the_traced_parameters():
     # Speed, setpoint, walls' coordinates ... are traced: changing them does not retrace.
-    params, static = wfjax._rollout.sim_params(DEFAULT)
+    params, static = wfjax.sim.sim_params(DEFAULT)
 
     def batch(gains, p):
-        return jax.vmap(lambda g: wfjax._rollout.rollout(g, p, static).fitness)(gains)
+        return jax.vmap(lambda g: wfjax.sim.rollout(g, p, static).fitness)(gains)
 
     chex.clear_trace_counter()
     fn = jax.jit(chex.assert_max_traces(batch, n=1))
@@ -108,7 +109,7 @@ def test_no_retrace_for_new_values_of_the_traced_parameters():
         robot=wfjax.RobotConfig(speed=25.0),
         course=wfjax.CourseConfig(preset="custom", polygon=bigger_l),
     )
-    fn(np.ones((4, 3), np.float32), wfjax._rollout.sim_params(faster)[0])
+    fn(np.ones((4, 3), np.float32), wfjax.sim.sim_params(faster)[0])
 
 
 def straight_at_wall(distance):

@@ -1,4 +1,4 @@
-"""Ray casting and wall distance against the slow NumPy reference in wfjax.reference."""
+"""Ray casting and wall distance against the slow NumPy reference in tests/reference.py."""
 
 import math
 
@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
+from reference import point_wall_distance, ray_range  # noqa: I001  (tests/reference.py)
 
-from wfjax import _sensor, reference
-from wfjax._course import point_segment_distance, preset_geometry
+from wfjax.sim import sensor as _sensor
+from wfjax.sim.course import point_segment_distance, preset_geometry
 
 L_ROOM = preset_geometry("l_room", 20.0).walls
 CORRIDOR = preset_geometry("corridor", 20.0).walls
@@ -45,7 +46,7 @@ def test_cast_rays_matches_numpy_reference(x, y, heading, angles, course):
     # Standing exactly on a wall is a measure-zero boundary case (tested on its own below).
     assume(point_segment_distance(np.array([[x, y]]), walls).min() > 1e-6)
     got = cast(x, y, heading, angles, walls)
-    want = [reference.ray_range(x, y, heading + a, walls, MAX_RANGE) for a in angles]
+    want = [ray_range(x, y, heading + a, walls, MAX_RANGE) for a in angles]
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-7)
 
 
@@ -74,7 +75,7 @@ def test_ray_from_a_corner_and_into_a_corner():
     # Standing in the room's corner (0, 0) the sensor touches both walls: every ray reads 0.
     angles = [0.0, math.pi / 2, math.pi / 4, -math.pi / 4]
     got = cast(0.0, 0.0, 0.0, angles, L_ROOM)
-    want = [reference.ray_range(0.0, 0.0, a, L_ROOM, MAX_RANGE) for a in angles]
+    want = [ray_range(0.0, 0.0, a, L_ROOM, MAX_RANGE) for a in angles]
     np.testing.assert_allclose(got, want, atol=1e-9)
     np.testing.assert_allclose(got, 0.0, atol=1e-9)
     # A ray aimed exactly at the reflex corner (100, 100), where two walls meet, hits it:
@@ -105,7 +106,7 @@ def test_wall_distances_match_numpy(x, y):
             jnp.asarray(vec),
             jnp.asarray(1.0 / np.sum(vec**2, -1)),
         )
-    want = [reference.point_wall_distance(x, y, a, b) for a, b in walls]
+    want = [point_wall_distance(x, y, a, b) for a, b in walls]
     np.testing.assert_allclose(np.asarray(dist), [w[0] for w in want], atol=1e-9)
     np.testing.assert_allclose(np.asarray(along), [w[1] for w in want], atol=1e-9)
     np.testing.assert_allclose(

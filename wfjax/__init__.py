@@ -1,24 +1,33 @@
-"""wfjax: tune a wall-following robot's PID gains with an ant colony, in JAX."""
+"""wfjax: tune a wall-following robot's PID gains with an ant colony, in JAX.
 
-from wfjax._config import (
-    ACAConfig,
-    ACORConfig,
-    AdamConfig,
-    ControllerConfig,
-    CourseConfig,
-    EncodingConfig,
-    GAConfig,
-    RobotConfig,
-    RobustConfig,
-    SensorConfig,
-    SimulationConfig,
-    TuneConfig,
-    load_config,
+Data flows config -> sim (the traceable core) -> objective -> optimizers -> driver -> results;
+``wfjax.api`` holds the entry points re-exported here.
+"""
+
+from wfjax.api import (
+    Trajectory,
+    evaluate,
+    gradient,
+    lap_length,
+    minimize,
+    minimize_seeds,
+    simulate,
+    summarize,
+    tune,
+    tune_many,
+    tune_seeds,
+    value_and_gradient,
 )
-from wfjax._devices import device_count, enable_compilation_cache, use_cpu_cores
-from wfjax._evaluate import Trajectory, evaluate, lap_length, simulate, summarize
-from wfjax._gradient import gradient, value_and_gradient
-from wfjax._tune import History, Timing, TuneResult, minimize, minimize_seeds, tune, tune_many, tune_seeds
+from wfjax.config import TuneConfig, load_config
+from wfjax.devices import device_count, enable_compilation_cache, use_cpu_cores
+from wfjax.optimizers.aca import ACAConfig
+from wfjax.optimizers.acor import ACORConfig
+from wfjax.optimizers.adam import AdamConfig
+from wfjax.optimizers.encoding import EncodingConfig
+from wfjax.optimizers.ga import GAConfig
+from wfjax.results import History, Timing, TuneResult
+from wfjax.robust import RobustConfig
+from wfjax.sim.config import ControllerConfig, CourseConfig, RobotConfig, SensorConfig, SimulationConfig
 
 __version__ = "0.1.0"
 

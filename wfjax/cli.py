@@ -140,9 +140,9 @@ def cmd_compare(args) -> int:
         results[-1].to_json(out / f"{name}.json")
     _plot_results(results, ["ACA", "GA"], out, base)
     table = comparison_table(results)
-    from wfjax import _io
+    from wfjax import files
 
-    _io.write_text(out / "summary.md", table + "\n")
+    files.write_text(out / "summary.md", table + "\n")
     print(table)
     print(f"wrote {', '.join(str(out / n) for n in COMPARE_FILES)}")
     return 0
@@ -159,7 +159,7 @@ def comparison_table(results) -> str:
     row(f"fitness ({objective_label(results[0].config)})", [f"{r.fitness:.4f}" for r in results])
     row("true-distance MSE (cm^2)", [f"{r.summary['true_mse']:.3f}" for r in results])
     row("run", [describe_run(r.summary, r.config) for r in results])
-    from wfjax._reproduce import first_within
+    from wfjax.report.metrics import first_within
 
     row("generation within 1% of final best", [str(first_within(r.history.best_fitness)) for r in results])
     row("ms per generation", [f"{r.timing.ms_per_generation:.2f}" for r in results])
@@ -190,7 +190,7 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from wfjax import _reproduce
+    from wfjax.report import reproduce as _reproduce
 
     cfg = _load_only(args)
     out = Path(args.out)
@@ -231,7 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     tune = sub.add_parser("tune", help="tune the gains (default: the paper's ACA on the L-shaped room)")
     _common(tune)
-    tune.add_argument("--optimizer", help="aca (default) or ga")
+    tune.add_argument("--optimizer", help="aca (default), ga, acor, adam or a chain such as aca+adam")
     tune.add_argument("--seed", type=int)
     tune.add_argument("--generations", type=int)
     tune.set_defaults(func=cmd_tune)
@@ -253,11 +253,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from wfjax import _devices
+    from wfjax import devices
 
-    _devices.use_cpu_cores(warn=False)  # before JAX starts: every core becomes a device
+    devices.use_cpu_cores(warn=False)  # before JAX starts: every core becomes a device
     if os.environ.get("WFJAX_COMPILATION_CACHE"):
-        _devices.enable_compilation_cache(os.environ["WFJAX_COMPILATION_CACHE"])
+        devices.enable_compilation_cache(os.environ["WFJAX_COMPILATION_CACHE"])
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)

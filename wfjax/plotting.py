@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import matplotlib.pyplot as plt
 import numpy as np
 
-from wfjax._io import atomic_path
+from wfjax.files import atomic_path
 
 
 def _as_list(items):

@@ -19,14 +19,50 @@ beta or generation count overflows float32.
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from wfjax.optimizers.base import Optimizer, decode_digits, register
+from wfjax.checks import number
+from wfjax.optimizers.base import Optimizer, register, scalar
+from wfjax.optimizers.encoding import decode_digits
 
 NODES = 10
+
+
+@dataclass(frozen=True)
+class ACAConfig:
+    """The paper's ant colony: ``alpha`` (pheromone weight), ``beta`` (visibility
+    weight), ``evaporation`` (gamma), ``q`` (Q), initial ``tau0`` and ``eta0``."""
+
+    alpha: float = 1.0
+    beta: float = 5.0
+    evaporation: float = 0.1
+    q: float = 0.5
+    tau0: float = 1.0
+    eta0: float = 1.0
+
+    def __post_init__(self):
+        number("aca.alpha", self.alpha, 0.0, 100.0)
+        number("aca.beta", self.beta, 0.0, 100.0)
+        number("aca.evaporation", self.evaporation, 0.0, 1.0, high_open=True)
+        number("aca.q", self.q, 0.0, low_open=True)
+        number("aca.tau0", self.tau0, 0.0, low_open=True)
+        number("aca.eta0", self.eta0, 0.0, low_open=True)
+
+
+class ACAParams(NamedTuple):
+    """The ACA's numbers, () float32 each (traced: a new value never recompiles)."""
+
+    alpha: jax.Array
+    beta: jax.Array
+    evaporation: jax.Array
+    q: jax.Array
+    tau0: jax.Array
+    eta0: jax.Array
 
 
 class ACAState(NamedTuple):
@@ -37,20 +73,12 @@ class ACAState(NamedTuple):
         visibility: (layers, 10) eta, float32.
         best_path: (layers,) int32 digits of the best path so far (zeros before the first tell).
         best_fitness: () float32, +inf before the first tell.
-        alpha, beta, evaporation, q: () float32 hyperparameters. They are set by ``init`` from
-            the configuration and only read afterwards; keeping them in the state (as optax's
-            ``inject_hyperparams`` does) lets colonies with different settings share one
-            compiled program (``wfjax.tune_many``).
     """
 
     pheromone: jax.Array
     visibility: jax.Array
     best_path: jax.Array
     best_fitness: jax.Array
-    alpha: jax.Array
-    beta: jax.Array
-    evaporation: jax.Array
-    q: jax.Array
 
 
 def transition_log_probabilities(pheromone, visibility, alpha, beta):
@@ -84,48 +112,47 @@ def pheromone_update(pheromone, paths, best_path, evaporation, q):
     return (1.0 - evaporation) * pheromone + delta
 
 
-@functools.lru_cache(maxsize=64)
-def make_aca(aca, encoding, population: int) -> Optimizer:
-    """Build the ACA for an ``ACAConfig``, an ``EncodingConfig`` and the number of ants."""
-    layers = 3 * encoding.digits
-    place_values = encoding.place_values
+def aca_params(cfg) -> ACAParams:
+    """ACAParams of a TuneConfig's ``aca`` section."""
+    a = cfg.aca
+    return ACAParams(*(scalar(v) for v in (a.alpha, a.beta, a.evaporation, a.q, a.tau0, a.eta0)))
 
-    def init(key):
+
+@functools.lru_cache(maxsize=64)
+def make_aca(place_values: tuple, population: int) -> Optimizer:
+    """The ACA over digits with ``place_values`` ((3, D) nested tuple) and ``population`` ants."""
+    place_values = np.asarray(place_values)
+    layers = 3 * place_values.shape[1]
+
+    def init(key, params):
         del key
-        scalar = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
         return ACAState(
-            pheromone=jnp.full((layers, NODES), aca.tau0, jnp.float32),
-            visibility=jnp.full((layers, NODES), aca.eta0, jnp.float32),
+            pheromone=jnp.full((layers, NODES), params.tau0, jnp.float32),
+            visibility=jnp.full((layers, NODES), params.eta0, jnp.float32),
             best_path=jnp.zeros((layers,), jnp.int32),
             best_fitness=jnp.asarray(jnp.inf, jnp.float32),
-            alpha=scalar(aca.alpha),
-            beta=scalar(aca.beta),
-            evaporation=scalar(aca.evaporation),
-            q=scalar(aca.q),
         )
 
-    def ask(key, state):
-        log_p = transition_log_probabilities(state.pheromone, state.visibility, state.alpha, state.beta)
+    def ask(key, state, params):
+        log_p = transition_log_probabilities(state.pheromone, state.visibility, params.alpha, params.beta)
         paths = roulette(key, log_p, population)
         return decode_digits(paths, place_values), paths
 
-    def tell(state, paths, fitness):
+    def tell(state, paths, fitness, params):
         k = jnp.argmin(fitness)
         improved = fitness[k] < state.best_fitness
         best_path = jnp.where(improved, paths[k], state.best_path)
         best_fitness = jnp.where(improved, fitness[k], state.best_fitness)
-        return state._replace(
-            pheromone=pheromone_update(state.pheromone, paths, best_path, state.evaporation, state.q),
+        return ACAState(
+            pheromone=pheromone_update(state.pheromone, paths, best_path, params.evaporation, params.q),
             visibility=visibility_update(state.visibility, best_path),
             best_path=best_path,
             best_fitness=best_fitness.astype(jnp.float32),
         )
 
-    return Optimizer(
-        init, ask, tell, tuple(encoding.lower.tolist()), tuple(encoding.upper.tolist()), population
-    )
+    return Optimizer(init, ask, tell)
 
 
-@register("aca")
+@register("aca", ACAConfig, aca_params)
 def aca_from_config(cfg) -> Optimizer:
-    return make_aca(cfg.aca, cfg.encoding, cfg.population)
+    return make_aca(tuple(map(tuple, cfg.encoding.place_values.tolist())), cfg.population)

@@ -14,12 +14,38 @@ replace it.
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from wfjax.optimizers.base import Optimizer, register
+from wfjax.checks import choice, integer, number
+from wfjax.optimizers.base import Optimizer, register, scalar
+
+
+@dataclass(frozen=True)
+class ACORConfig:
+    """ACOR (Socha and Dorigo 2008): ``archive_size`` k, locality ``q``, spread ``xi``, and
+    whether the guiding solution is picked per ``ant`` (default) or per ``dimension``."""
+
+    archive_size: int = 50
+    q: float = 1e-4
+    xi: float = 0.85
+    guide: str = "ant"
+
+    def __post_init__(self):
+        integer("acor.archive_size", self.archive_size, 2)
+        number("acor.q", self.q, 0.0, low_open=True)
+        number("acor.xi", self.xi, 0.0, low_open=True)
+        choice("acor.guide", self.guide, ("ant", "dimension"))
+
+
+class ACORParams(NamedTuple):
+    """Attributes: weights (k,) float32 rank weights (from ``q``); xi () float32 spread."""
+
+    weights: jax.Array
+    xi: jax.Array
 
 
 class ACORState(NamedTuple):
@@ -43,43 +69,52 @@ def spreads(archive: jax.Array, xi: float) -> jax.Array:
     """(k, 3) sigma: xi x mean absolute distance of each solution to the others, per dimension."""
     k = archive.shape[0]
     distance = jnp.abs(archive[:, None, :] - archive[None, :, :]).sum(axis=1)
-    return xi * distance / max(k - 1, 1)
+    # xi / (k - 1) first: the product XLA formed when xi was a constant (results unchanged).
+    return distance * (xi / max(k - 1, 1))
+
+
+def acor_params(cfg) -> ACORParams:
+    """ACORParams of a TuneConfig's ``acor`` section (the weights are computed here, once)."""
+    return ACORParams(rank_weights(cfg.acor.archive_size, cfg.acor.q), scalar(cfg.acor.xi))
 
 
 @functools.lru_cache(maxsize=64)
-def make_acor(acor, encoding, population: int) -> Optimizer:
-    """Build ACOR for an ``ACORConfig``, the gain bounds of an ``EncodingConfig`` and the ants."""
-    lower = jnp.asarray(encoding.lower, jnp.float32)
-    upper = jnp.asarray(encoding.upper, jnp.float32)
-    k = acor.archive_size
-    weights = rank_weights(k, acor.q)
+def make_acor(lower: tuple, upper: tuple, population: int, archive_size: int, guide: str) -> Optimizer:
+    """ACOR in the box [lower, upper] ((3,) tuples) with ``population`` ants and an archive of
+    ``archive_size``; ``guide`` is ``ant`` or ``dimension``."""
+    lower = jnp.asarray(lower, jnp.float32)
+    upper = jnp.asarray(upper, jnp.float32)
+    k = archive_size
 
-    def init(key):
+    def init(key, params):
+        del params
         archive = lower + (upper - lower) * jax.random.uniform(key, (k, 3))
         return ACORState(archive, jnp.full((k,), jnp.inf, jnp.float32))
 
-    def ask(key, state):
+    def ask(key, state, params):
         k_guide, k_noise = jax.random.split(key)
-        shape = (population, 1) if acor.guide == "ant" else (population, 3)
-        guide = jax.random.choice(k_guide, k, shape, p=weights)
-        guide = jnp.broadcast_to(guide, (population, 3))
-        mean = jnp.take_along_axis(state.archive, guide, axis=0)
-        sigma = jnp.take_along_axis(spreads(state.archive, acor.xi), guide, axis=0)
+        shape = (population, 1) if guide == "ant" else (population, 3)
+        chosen = jax.random.choice(k_guide, k, shape, p=params.weights)
+        chosen = jnp.broadcast_to(chosen, (population, 3))
+        mean = jnp.take_along_axis(state.archive, chosen, axis=0)
+        sigma = jnp.take_along_axis(spreads(state.archive, params.xi), chosen, axis=0)
         gains = mean + sigma * jax.random.normal(k_noise, (population, 3))
         gains = jnp.clip(gains, lower, upper)
         return gains, gains
 
-    def tell(state, gains, fitness):
+    def tell(state, gains, fitness, params):
+        del params
         pool = jnp.concatenate([state.archive, gains])
         pool_fitness = jnp.concatenate([state.fitness, fitness.astype(jnp.float32)])
         best = jnp.argsort(pool_fitness, stable=True)[:k]
         return ACORState(pool[best], pool_fitness[best])
 
-    return Optimizer(
-        init, ask, tell, tuple(encoding.lower.tolist()), tuple(encoding.upper.tolist()), population
-    )
+    return Optimizer(init, ask, tell)
 
 
-@register("acor")
+@register("acor", ACORConfig, acor_params)
 def acor_from_config(cfg) -> Optimizer:
-    return make_acor(cfg.acor, cfg.encoding, cfg.population)
+    e, a = cfg.encoding, cfg.acor
+    return make_acor(
+        tuple(e.lower.tolist()), tuple(e.upper.tolist()), cfg.population, a.archive_size, a.guide
+    )

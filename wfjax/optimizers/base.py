@@ -1,85 +1,150 @@
 """The optimiser interface and its registry.
 
-An optimiser is a factory returning pure ``init / ask / tell`` functions over a
-NamedTuple state of arrays (optax and evosax are the models). Hyperparameters are
-closed over by the factory and checked by the configuration, never stored in the state.
-Factories are cached on their (hashable) configuration, so equal configurations give
-the same functions and compiled runs are reused.
+An optimiser is a set of pure functions over a NamedTuple state of arrays (optax and evosax
+are the models) that take their numeric hyperparameters as a ``params`` pytree of arrays
+(evosax's habit): ``init(key, params)``, ``ask(key, state, params)``, ``tell(state,
+population, fitness, params)``. Hyperparameters are never stored in the state, and the
+functions close over structure only (population size, number of digits, archive size,
+schedule kind): factories are cached on that structure, so changing a number (the ACA's
+beta, the GA's mutation rate) reuses the compiled program, and colonies with different
+numbers share one (``wfjax.tune_many``).
 
-Adding an optimiser is one new module in ``wfjax/optimizers/`` that calls ``register``.
+Adding an optimiser is one module in ``wfjax/optimizers/``: its configuration section (a
+frozen dataclass, checked when built), a factory and a params function, registered with
+``register``. ``TuneConfig`` gains the section as a field of the same name, the command
+line and the TOML reader accept it, and the conformance test (tests/test_optimizers.py)
+runs it through the shared checks.
+
+A run may chain optimisers, ``"aca+adam"``: the first runs ``generations``, every later
+stage starts from the best gains so far (its ``init_at``) and runs its section's ``steps``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 State = Any
+Params = Any
 Population = Any
 
 
 class Optimizer(NamedTuple):
-    """Pure functions of one optimiser.
+    """Pure functions of one optimiser (structure only: no hyperparameter values inside).
 
     Attributes:
-        init: ``key -> state``.
-        ask: ``(key, state) -> (gains (N, 3), population)``; ``population`` is the
-            optimiser's own representation (digit paths, genomes) passed back to ``tell``.
-        tell: ``(state, population, fitness (N,)) -> state``; fitness has NaN replaced
-            by +inf by the caller. With ``uses_gradient`` it is
-            ``(state, population, fitness, gradient (N, 3)) -> state``.
-        lower, upper: (3,) box bounds of the gains the optimiser proposes.
-        population: N, candidates per generation.
+        init: ``(key, params) -> state``.
+        ask: ``(key, state, params) -> (gains (N, 3) float32, population)``; ``population`` is
+            the optimiser's own representation (digit paths, genomes) passed back to ``tell``.
+        tell: ``(state, population, fitness (N,), params) -> state``; fitness has NaN
+            replaced by +inf by the caller. With ``uses_gradient`` it is
+            ``(state, population, fitness, params, gradient (N, 3)) -> state``.
         uses_gradient: whether ``tell`` needs d fitness / d gains.
+        init_at: ``(gains (3,), params) -> state`` starting at given gains, or None; an
+            optimiser with it can be a later stage of a chain.
     """
 
-    init: Callable[[jax.Array], State]
-    ask: Callable[[jax.Array, State], tuple[jax.Array, Population]]
-    tell: Callable[[State, Population, jax.Array], State]
-    lower: tuple
-    upper: tuple
-    population: int
+    init: Callable[[jax.Array, Params], State]
+    ask: Callable[[jax.Array, State, Params], tuple[jax.Array, Population]]
+    tell: Callable[..., State]
     uses_gradient: bool = False
+    init_at: Callable[[jax.Array, Params], State] | None = None
 
 
-_REGISTRY: dict[str, Callable[..., Optimizer]] = {}
+@dataclasses.dataclass(frozen=True)
+class Entry:
+    """A registered optimiser.
+
+    Attributes:
+        name: ``optimizer = name`` in a config; also the name of its config section.
+        section: the section's dataclass (its defaults are the optimiser's defaults).
+        build: ``cfg -> Optimizer``, cached on the structure it reads.
+        params: ``cfg -> params`` pytree of arrays (the numbers; traced, vmappable).
+        stage_steps: ``cfg -> int`` generations when the optimiser follows another in a
+            chain, or None when it cannot follow one.
+    """
+
+    name: str
+    section: type
+    build: Callable[[Any], Optimizer]
+    params: Callable[[Any], Params]
+    stage_steps: Callable[[Any], int] | None = None
 
 
-def register(name: str):
-    """Decorator: make ``factory(cfg: TuneConfig) -> Optimizer`` available as ``optimizer=name``."""
+_REGISTRY: dict[str, Entry] = {}
 
-    def wrap(factory):
-        _REGISTRY[name] = factory
-        return factory
+
+def register(name: str, section: type, params: Callable, stage_steps: Callable | None = None):
+    """Decorator on ``build(cfg) -> Optimizer``: make it available as ``optimizer = name``,
+    with its config section ``cfg.<name>`` of type ``section``."""
+
+    def wrap(build):
+        _REGISTRY[name] = Entry(name, section, build, params, stage_steps)
+        return build
 
     return wrap
 
 
 def registered() -> tuple[str, ...]:
+    """Names of the registered optimisers, sorted."""
     return tuple(sorted(_REGISTRY))
 
 
-def make(cfg) -> Optimizer:
-    """The optimiser ``cfg.optimizer`` for a TuneConfig."""
-    if cfg.optimizer not in _REGISTRY:
-        raise ValueError(f"optimizer={cfg.optimizer!r} is invalid: must be one of {registered()}")
-    return _REGISTRY[cfg.optimizer](cfg)
+def entry(name: str) -> Entry:
+    if name not in _REGISTRY:
+        raise ValueError(f"optimizer={name!r} is invalid: must be one of {registered()}")
+    return _REGISTRY[name]
 
 
-def decode_digits(digits: jax.Array, place_values: np.ndarray) -> jax.Array:
-    """Eq. (11): (N, 3 * D) digits 0..9 -> (N, 3) gains, ``gain = sum_k digit_k 10^(e - k)``.
+def sections() -> dict[str, type]:
+    """{name: section class} of every registered optimiser, in registration order."""
+    return {name: e.section for name, e in _REGISTRY.items()}
 
-    Args:
-        digits: (N, 3 * D) integers, layer order Kp's D digits, then Ki's, then Kd's.
-        place_values: (3, D) value of one unit of each digit.
+
+def stages(name: str) -> tuple[str, ...]:
+    """The optimisers of ``name`` ("aca" or a chain "aca+adam"), checked.
+
+    Raises:
+        ValueError: an unknown optimiser, or a later stage that cannot start from given gains.
     """
-    n = digits.shape[0]
-    grouped = digits.reshape(n, 3, place_values.shape[1]).astype(jnp.float32)
-    return jnp.sum(grouped * jnp.asarray(place_values, jnp.float32), axis=-1)
+    parts = tuple(name.split("+")) if isinstance(name, str) else (name,)
+    followers = tuple(n for n in registered() if _REGISTRY[n].stage_steps)
+    allowed = (
+        f"one of {registered()} or a chain such as 'aca+{followers[0]}'"
+        if followers
+        else f"one of {registered()}"
+    )
+    if any(p not in _REGISTRY for p in parts):
+        raise ValueError(f"optimizer={name!r} is invalid: must be {allowed}")
+    for later in parts[1:]:
+        if _REGISTRY[later].stage_steps is None:
+            raise ValueError(
+                f"optimizer={name!r} is invalid: {later!r} cannot follow another optimiser "
+                f"(it cannot start from given gains); must be {allowed}"
+            )
+    return parts
+
+
+def make(cfg, name: str | None = None) -> Optimizer:
+    """The Optimizer ``name`` (default ``cfg.optimizer``, a single stage) for a TuneConfig."""
+    name = cfg.optimizer if name is None else name
+    if "+" in name:
+        raise ValueError(f"optimizer={name!r} is a chain: make each stage (wfjax.optimizers.stages)")
+    return entry(name).build(cfg)
+
+
+def params(cfg, name: str | None = None) -> Params:
+    """The params pytree of optimiser ``name`` (default ``cfg.optimizer``) for a TuneConfig."""
+    return entry(cfg.optimizer if name is None else name).params(cfg)
+
+
+def scalar(value) -> jax.Array:
+    """A () float32 hyperparameter."""
+    return jnp.asarray(value, jnp.float32)
 
 
 def sanitize(fitness: jax.Array) -> jax.Array:

@@ -3,27 +3,66 @@
 A scenario is a full simulator configuration (course, start pose, speed, noise draw).
 Their ``SimParams`` are stacked along a leading axis (walls padded to the largest course
 with zero-length walls far away, which no ray hits and no robot nears), and the fitness
-of a candidate is the aggregate over scenarios: ``mean``, ``worst`` or ``cvar``.
+of a candidate is the aggregate over scenarios: ``mean``, ``worst`` or ``cvar``. The
+objective that scores them is ``wfjax.objective``; this module knows scenarios only.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
+from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wfjax import _devices, _evaluate, _rollout
-from wfjax._config import TuneConfig
+from wfjax import sim
+from wfjax.checks import choice, fail, integer, number, triple
+from wfjax.sim import course as _course
 
 _FAR = 1e6  # cm: where padding walls sit
 _WALL_FIELDS = ("wall_start", "wall_vec", "wall_inv_len2", "followed", "wall_arc", "wall_len")
+AGGREGATES = ("mean", "worst", "cvar")
 
 
-def scenarios(cfg: TuneConfig) -> list[TuneConfig]:
+@dataclass(frozen=True)
+class RobustConfig:
+    """Robust tuning: score every candidate on ``samples`` scenarios (0: off, the nominal
+    course only) and aggregate them by ``aggregate``: ``mean``, ``worst`` (the largest) or
+    ``cvar`` (the mean of the worst ``cvar_alpha`` fraction). Scenario s drives course
+    ``courses[s % len(courses)]`` (preset names; default: the configured course) from its
+    default start moved uniformly by up to ``start_jitter`` (dx cm, dy cm, dtheta rad), at
+    the robot's speed times a uniform factor in [1 - ``speed_jitter``, 1 + ``speed_jitter``],
+    with its own sensor-noise draw when ``sensor.noise_std`` > 0. Scenarios are drawn from
+    ``seed`` when the configuration is used, the same for every candidate."""
+
+    samples: int = 0
+    courses: tuple = ()
+    start_jitter: tuple = (0.0, 0.0, 0.0)
+    speed_jitter: float = 0.0
+    aggregate: str = "mean"
+    cvar_alpha: float = 0.2
+    seed: int = 0
+
+    def __post_init__(self):
+        integer("robust.samples", self.samples, 0, 4096)
+        courses = tuple(self.courses)
+        for k, name in enumerate(courses):
+            choice(f"robust.courses[{k}]", name, _course.PRESETS)
+        object.__setattr__(self, "courses", courses)
+        allowed = "three finite numbers >= 0 (dx cm, dy cm, dtheta rad)"
+        jitter = triple("robust.start_jitter", self.start_jitter, allowed)
+        if min(jitter) < 0:
+            fail("robust.start_jitter", self.start_jitter, allowed)
+        object.__setattr__(self, "start_jitter", jitter)
+        number("robust.speed_jitter", self.speed_jitter, 0.0, 1.0, high_open=True)
+        choice("robust.aggregate", self.aggregate, AGGREGATES)
+        number("robust.cvar_alpha", self.cvar_alpha, 0.0, 1.0, low_open=True)
+        integer("robust.seed", self.seed, 0, 2**32 - 1)
+
+
+def scenarios(cfg) -> list:
     """The ``cfg.robust.samples`` scenario configurations, drawn from ``cfg.robust.seed``."""
     robust = cfg.robust
     rng = np.random.default_rng(robust.seed)
@@ -57,7 +96,7 @@ def scenarios(cfg: TuneConfig) -> list[TuneConfig]:
     return out
 
 
-def _pad_walls(params: _rollout.SimParams, num_walls: int) -> _rollout.SimParams:
+def _pad_walls(params: sim.SimParams, num_walls: int) -> sim.SimParams:
     extra = num_walls - params.wall_start.shape[0]
     if extra == 0:
         return params
@@ -79,39 +118,17 @@ def _pad_walls(params: _rollout.SimParams, num_walls: int) -> _rollout.SimParams
     )
 
 
-def stacked_params(cfg: TuneConfig):
-    """(SimParams with a leading scenario axis, RolloutStatic, (S,) noise keys)."""
-    return _stacked(
-        cfg.robust,
-        cfg.course,
-        cfg.robot,
-        cfg.sensor,
-        cfg.controller,
-        cfg.simulation,
-        cfg.encoding,
-        cfg.simulation.precision,
-    )
-
-
-@functools.lru_cache(maxsize=8)
-def _stacked(robust, course, robot, sensor, controller, simulation, encoding, dtype):
-    cfg = TuneConfig(
-        course=course,
-        robot=robot,
-        sensor=sensor,
-        controller=controller,
-        simulation=simulation,
-        encoding=encoding,
-        robust=robust,
-    )
-    built = [_rollout.sim_params(s, dtype=dtype) for s in scenarios(cfg)]
+def stacked_params(cfg):
+    """(SimParams with a leading scenario axis S, RolloutStatic, (S,) noise keys) of a
+    TuneConfig's scenarios, in ``cfg.simulation.precision``."""
+    built = [sim.sim_params(s, dtype=cfg.simulation.precision) for s in scenarios(cfg)]
     static = built[0][1]
     num_walls = max(p.wall_start.shape[0] for p, _ in built)
     padded = [_pad_walls(jax.device_get(p), num_walls) for p, _ in built]
     stacked = jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *padded)
-    base = jax.random.key(sensor.noise_seed)
+    base = jax.random.key(cfg.sensor.noise_seed)
     keys = jax.vmap(lambda s: jax.random.fold_in(base, s))(jnp.arange(len(built)))
-    return _devices.replicate(stacked), static, _devices.replicate(keys)
+    return stacked, static, keys
 
 
 def aggregate(values: jax.Array, how: str, alpha: float) -> jax.Array:
@@ -123,26 +140,3 @@ def aggregate(values: jax.Array, how: str, alpha: float) -> jax.Array:
         return jnp.max(values, axis=0)
     count = max(1, math.ceil(alpha * values.shape[0]))
     return jnp.mean(-jnp.sort(-values, axis=0)[:count], axis=0)
-
-
-def robust_fitness_batch(gains, stacked, static, keys, how, alpha):
-    """(N, 3) -> (N,) aggregated fitness over the stacked scenarios (traceable)."""
-    per_scenario = jax.vmap(lambda p, k: _evaluate.batch_summaries(gains, p, static, k).fitness)(
-        stacked, keys
-    )
-    return aggregate(per_scenario, how, alpha)
-
-
-@functools.partial(jax.jit, static_argnames=("static", "how", "alpha"))
-def _robust_fitness(gains, stacked, static, keys, how, alpha):
-    return robust_fitness_batch(gains, stacked, static, keys, how, alpha)
-
-
-def evaluate(gains, cfg: TuneConfig) -> np.ndarray:
-    """(N, 3) -> (N,) robust fitness (NumPy) of ``cfg.robust``'s scenarios."""
-    with _evaluate.precision_scope(cfg):
-        stacked, static, keys = stacked_params(cfg)
-        batch = _evaluate._as_gain_batch(gains, stacked.dt.dtype)
-        return np.asarray(
-            _robust_fitness(batch, stacked, static, keys, cfg.robust.aggregate, float(cfg.robust.cvar_alpha))
-        )

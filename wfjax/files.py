@@ -34,3 +34,11 @@ def write_text(path, text: str) -> None:
     """Write ``text`` to ``path`` whole."""
     with atomic_path(path) as tmp:
         Path(tmp).write_text(text)
+
+
+def read_text(path, what: str) -> str:
+    """The text of an existing file; ``FileNotFoundError`` naming ``what`` (e.g. "config file")."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} not found: {path}")
+    return path.read_text()

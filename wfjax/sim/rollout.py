@@ -27,7 +27,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wfjax import _controller, _devices, _robot, _sensor
+from wfjax.sim import controller as _controller
+from wfjax.sim import robot as _robot
+from wfjax.sim import sensor as _sensor
 
 
 class SimParams(NamedTuple):
@@ -131,7 +133,8 @@ def sim_params(cfg, dtype=jnp.float32) -> tuple[SimParams, RolloutStatic]:
     """Build the traced parameters and static sizes of a ``TuneConfig``.
 
     Cached on the simulator's sections, so that the optimiser fields (seed, ...) do not
-    rebuild them and repeated ``evaluate`` calls cost no host work.
+    rebuild them and repeated ``evaluate`` calls cost no host work. The arrays live on the
+    default device; ``wfjax.objective`` replicates them over all devices.
     """
     return _sim_params(
         cfg.course, cfg.robot, cfg.sensor, cfg.controller, cfg.simulation, jnp.dtype(dtype).name
@@ -195,7 +198,7 @@ def _sim_params(course, robot, sensor, controller, simulation, dtype):
         stall_weight=arr(m.stall_weight),
         min_progress=arr(m.min_progress),
     )
-    return _devices.replicate(params), RolloutStatic(m.steps, m.objective, s.noise_std > 0)
+    return params, RolloutStatic(m.steps, m.objective, s.noise_std > 0)
 
 
 def _step_cost(objective, error, time):

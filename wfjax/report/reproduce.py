@@ -13,8 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from wfjax import _evaluate, _io, _tune, stats
-from wfjax._config import TuneConfig
+from wfjax import api, files
+from wfjax.config import TuneConfig
+from wfjax.report import stats
+from wfjax.report.metrics import corner_metrics, first_within
 
 PAPER = {
     "aca_fitness": 10.2104,
@@ -34,60 +36,10 @@ REPORT_FILES = [
 ]
 
 
-def first_within(best_so_far, tolerance=0.01) -> int:
-    """1-based generation at which best-so-far first comes within ``tolerance`` (relative)
-    of its final value."""
-    best = np.asarray(best_so_far, dtype=np.float64)
-    close = np.abs(best - best[-1]) <= tolerance * abs(best[-1])
-    return int(np.argmax(close)) + 1
-
-
-def corner_metrics(traj: _evaluate.Trajectory, cfg: TuneConfig, radius: float | None = None) -> dict:
-    """How a run handles the corners of the followed wall.
-
-    A corner visit is a stretch of steps with the robot centre within ``radius`` cm
-    (default: twice the setpoint) of a vertex of the followed wall.
-
-    Returns:
-        corner_peak_error: median over visits of the peak |error| in the visit, cm.
-        settling_distance: median over visits of the distance driven after leaving the
-            corner until |error| stays below 1 cm for 1 s (capped at the next visit), cm.
-        omega_variation: sum over the run of |omega(t+1) - omega(t)|, rad/s.
-    """
-    geo = cfg.geometry
-    radius = 2.0 * cfg.controller.setpoint if radius is None else radius
-    followed = geo.walls[geo.followed]
-    vertices = followed[:, 1] if geo.closed else followed[:-1, 1]
-    position = np.stack([traj.x, traj.y], axis=1)
-    near = (np.linalg.norm(position[:, None, :] - vertices[None], axis=-1) < radius).any(axis=1)
-    near &= ~traj.crashed
-    step_length = np.hypot(np.diff(traj.x, prepend=traj.x[0]), np.diff(traj.y, prepend=traj.y[0]))
-    starts = np.flatnonzero(near & ~np.concatenate([[False], near[:-1]]))
-    ends = np.flatnonzero(near & ~np.concatenate([near[1:], [False]]))
-    hold = max(1, int(round(1.0 / cfg.simulation.dt)))
-    calm = np.abs(traj.error) < 1.0
-    peaks, settling = [], []
-    for k, (start, end) in enumerate(zip(starts, ends, strict=True)):
-        peaks.append(float(np.max(np.abs(traj.error[start : end + 1]))))
-        stop = starts[k + 1] if k + 1 < len(starts) else len(traj.error)
-        settled = stop
-        for t in range(end + 1, stop - hold + 1):
-            if calm[t : t + hold].all():
-                settled = t
-                break
-        settling.append(float(step_length[end + 1 : settled + 1].sum()))
-    return {
-        "corner_peak_error": float(np.median(peaks)) if peaks else float("nan"),
-        "settling_distance": float(np.median(settling)) if settling else float("nan"),
-        "omega_variation": float(np.sum(np.abs(np.diff(traj.omega)))),
-        "corner_visits": len(peaks),
-    }
-
-
 def _per_seed(results, cfg):
     rows = []
     for r in results:
-        traj = _evaluate.simulate(r.gains, cfg)
+        traj = api.simulate(r.gains, cfg)
         rows.append(
             {
                 "seed": r.seed,
@@ -112,11 +64,11 @@ def reproduce(seeds: int = 30, generations: int = 300, cfg: TuneConfig | None = 
     out = {"seeds": seeds, "generations": generations, "config": cfg.to_dict()}
     for name in OPTIMIZERS:
         start = time.perf_counter()
-        results = _tune.tune_seeds(dataclasses.replace(cfg, optimizer=name), seed_list, progress)
+        results = api.tune_seeds(dataclasses.replace(cfg, optimizer=name), seed_list, progress)
         wall = time.perf_counter() - start
         # Per-generation time of one colony: median of 5 runs after a compiling one.
         timed = dataclasses.replace(cfg, optimizer=name, generations=min(generations, 100))
-        per_generation = [_tune.tune(timed).timing.ms_per_generation for _ in range(6)][1:]
+        per_generation = [api.tune(timed).timing.ms_per_generation for _ in range(6)][1:]
         out[name] = {
             "rows": _per_seed(results, cfg),
             "best_fitness": np.stack([r.history.best_fitness for r in results]).tolist(),
@@ -237,7 +189,7 @@ def write_report(out: dict, folder, command: str) -> None:
         fitness = _column(out, name, "fitness")
         k = int(np.argsort(fitness)[len(fitness) // 2])
         medians[name] = out[name]["rows"][k]
-    trajectories = [_evaluate.simulate(medians[n]["gains"], cfg) for n in ("aca", "ga")]
+    trajectories = [api.simulate(medians[n]["gains"], cfg) for n in ("aca", "ga")]
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 5.5), constrained_layout=True)
@@ -323,10 +275,10 @@ def write_report(out: dict, folder, command: str) -> None:
         "![error per step](reproduction-error.png)",
         "",
     ]
-    _io.write_text(folder / "reproduction.md", "\n".join(lines))
+    files.write_text(folder / "reproduction.md", "\n".join(lines))
     import json
 
     plain = {k: v for k, v in out.items() if k not in OPTIMIZERS}
     for name in OPTIMIZERS:
         plain[name] = {k: v for k, v in out[name].items() if k != "results"}
-    _io.write_text(folder / "reproduction.json", json.dumps(plain, indent=1, default=float))
+    files.write_text(folder / "reproduction.json", json.dumps(plain, indent=1, default=float))

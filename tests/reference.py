@@ -43,7 +43,7 @@ def point_wall_distance(x, y, a, b):
 
 
 def rollout(gains, cfg):
-    """Simulate one candidate exactly as documented in ``wfjax._rollout``.
+    """Simulate one candidate exactly as documented in ``wfjax.sim.rollout``.
 
     Args:
         gains: (3,) Kp, Ki, Kd. cfg: TuneConfig (noise-free).

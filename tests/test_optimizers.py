@@ -1,0 +1,126 @@
+"""Conformance: every registered optimiser passes the same checks (optax's alias_test habit).
+
+Shapes and bounds of what it asks, one colony per seed vmapped in one program equal to that
+seed run alone, no recompile when only its numbers change, a NaN fitness never the best,
+and progress on a parabola.
+"""
+
+import dataclasses
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import wfjax
+from wfjax import optimizers
+
+NAMES = optimizers.registered()
+TARGET = jnp.array([0.2, 0.4, 0.6])
+
+
+def parabola(g):
+    return jnp.sum((g - TARGET) ** 2, axis=1)
+
+
+def config(name, **kwargs):
+    return wfjax.TuneConfig(optimizer=name, population=8, generations=6, chunk=3, **kwargs)
+
+
+def changed_numbers(cfg, name):
+    """cfg with every float field of the optimiser's section halved (where still valid)."""
+    section = getattr(cfg, name)
+    changes = {}
+    for f in dataclasses.fields(section):
+        value = getattr(section, f.name)
+        if isinstance(value, float) and value > 0:
+            try:
+                dataclasses.replace(section, **{f.name: value * 0.5})
+            except ValueError:
+                continue
+            changes[f.name] = value * 0.5
+    assert changes, f"{name} has no number to change"
+    return dataclasses.replace(cfg, **{name: dataclasses.replace(section, **changes)})
+
+
+def test_every_optimiser_has_its_section_in_tune_config():
+    assert set(NAMES) >= {"aca", "ga", "acor", "adam"}
+    for name in NAMES:
+        entry = optimizers.base.entry(name)
+        assert isinstance(getattr(wfjax.TuneConfig(), name), entry.section)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_ask_shapes_and_bounds(name):
+    cfg = config(name)
+    opt, params = optimizers.make(cfg), optimizers.params(cfg)
+    state = jax.jit(opt.init)(jax.random.key(0), params)
+    gains, _ = jax.jit(opt.ask)(jax.random.key(1), state, params)
+    n = 1 if opt.uses_gradient else cfg.population
+    chex.assert_shape(gains, (n, 3))
+    chex.assert_type(gains, jnp.float32)
+    assert np.all(np.asarray(gains) >= cfg.encoding.lower - 1e-7)
+    assert np.all(np.asarray(gains) <= cfg.encoding.upper + 1e-6)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_seeds_vmapped_together_equal_each_seed_alone(name):
+    cfg = config(name)
+    together = wfjax.minimize_seeds(parabola, cfg, [0, 1, 2])
+    for seed, result in zip([0, 1, 2], together, strict=True):
+        alone = wfjax.minimize(parabola, dataclasses.replace(cfg, seed=seed))
+        assert alone.gains == result.gains
+        chex.assert_trees_all_equal(alone.history, result.history)
+    if name != "adam":  # adam ignores the seed: it starts at adam.start
+        assert together[0].gains != together[1].gains
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_new_numbers_do_not_recompile_and_share_a_program(name):
+    cfg = config(name)
+    other = changed_numbers(cfg, name)
+    assert optimizers.make(other) is optimizers.make(cfg)  # structure only
+    wfjax.tune(cfg)
+    again = wfjax.tune(other)
+    assert again.timing.compile_s == 0.0
+    # colonies with different numbers in one program: each as if run alone
+    both = wfjax.tune_many([cfg, other])
+    assert both[1].gains == again.gains and both[1].fitness == again.fitness
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_nan_fitness_never_becomes_the_best(name):
+    # Lower is better towards Kp = 1, but every candidate with Kp > 0.5 scores NaN.
+    def trap(g):
+        return jnp.where(g[:, 0] > 0.5, jnp.nan, 1.0 - g[:, 0])
+
+    result = wfjax.minimize(trap, config(name))
+    assert np.isfinite(result.fitness)
+    assert result.gains[0] <= 0.5
+    assert not np.any(np.isnan(result.history.best_fitness))  # +inf until a finite one is seen
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_progress_on_a_parabola(name):
+    cfg = dataclasses.replace(config(name), population=20, generations=40, chunk=40)
+    result = wfjax.minimize(parabola, cfg)
+    assert result.fitness < 0.25 * result.history.best_fitness[0] or result.fitness < 1e-4
+    assert result.fitness == pytest.approx(float(parabola(jnp.asarray([result.gains]))[0]), rel=1e-6)
+
+
+def test_tune_many_refuses_colonies_of_different_structure():
+    cfg = config("aca")
+    with pytest.raises(ValueError, match=r"configs\[1\].population differs"):
+        wfjax.tune_many([cfg, dataclasses.replace(cfg, population=10)])
+    ga = config("ga")
+    with pytest.raises(ValueError, match=r"configs\[1\].ga differs from configs\[0\].ga in structure"):
+        wfjax.tune_many([ga, dataclasses.replace(ga, ga=wfjax.GAConfig(elitism=1))])
+
+
+def test_chain_checks_its_stages():
+    assert optimizers.stages("aca+adam") == ("aca", "adam")
+    with pytest.raises(ValueError, match="'aca' cannot follow another optimiser"):
+        wfjax.TuneConfig(optimizer="ga+aca")
+    with pytest.raises(ValueError, match=r"optimizer='aca\+pso' is invalid"):
+        wfjax.TuneConfig(optimizer="aca+pso")

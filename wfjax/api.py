@@ -1,0 +1,312 @@
+"""The public entry points: score, simulate and differentiate gains, and tune them.
+
+Every call builds its Objective once (``wfjax.objective``), in the configured precision, and
+returns NumPy arrays at this edge only; the traceable core is ``wfjax.sim``.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+from collections.abc import Callable
+from typing import NamedTuple
+
+import chex
+import jax
+import numpy as np
+
+from wfjax import driver, objective, optimizers
+from wfjax.config import TuneConfig
+from wfjax.driver import Progress
+from wfjax.optimizers.base import sanitize
+from wfjax.results import TuneResult, versions
+
+
+class Trajectory(NamedTuple):
+    """One simulated run, NumPy arrays of length T = simulation.steps.
+
+    Attributes:
+        t: (T,) time of each sample, s.
+        x, y: (T,) position, cm. theta: (T,) heading, rad.
+        ranges: (T, num_rays) ranges read at pose t, cm.
+        error: (T,) sensed wall distance - setpoint, cm.
+        omega: (T,) applied angular velocity, rad/s.
+        wall_distance: (T,) true distance from the robot centre to the nearest wall, cm.
+        crashed: (T,) whether the body has touched a wall at or before t.
+        progress: (T,) distance travelled along the followed wall, cm.
+        walls: (num_walls, 2, 2) the course, cm.
+        summary: dict of the run's scalar results (fitness, objective, true_mse, ...).
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray
+    ranges: np.ndarray
+    error: np.ndarray
+    omega: np.ndarray
+    wall_distance: np.ndarray
+    crashed: np.ndarray
+    progress: np.ndarray
+    walls: np.ndarray
+    summary: dict
+
+
+def _score(cfg: TuneConfig, gains, key, compute, nominal: bool = False):
+    """Run ``compute(objective, args, batch)`` on a (N, 3) batch in the configured precision."""
+    with objective.precision_scope(cfg):
+        built = objective.nominal(cfg, key) if nominal else objective.from_config(cfg, key)
+        batch = objective.as_gain_batch(gains, cfg.simulation.precision)
+        return jax.device_get(compute(*built, batch))
+
+
+def summarize(gains, cfg: TuneConfig, key=None):
+    """Per-candidate results of the nominal course's fitness path.
+
+    Args:
+        gains: (N, 3) or (3,) PID gains (Kp, Ki, Kd).
+        cfg: the configuration (course, robot, sensor, controller, simulation).
+        key: PRNG key for sensor noise; default ``jax.random.key(cfg.sensor.noise_seed)``. All
+            candidates see the same noise (common random numbers).
+
+    Returns:
+        ``wfjax.sim.Summary`` of (N,) NumPy arrays (in the configured precision).
+    """
+
+    def compute(obj, args, batch):
+        return objective.compiled_summaries(batch, args[0], obj.static, args[1])
+
+    out = _score(cfg, gains, key, compute, nominal=True)
+    chex.assert_rank(out.fitness, 1)
+    return out
+
+
+def evaluate(gains, cfg: TuneConfig, key=None) -> np.ndarray:
+    """Fitness of a batch of gains in one compiled, vmapped call.
+
+    Args:
+        gains: (N, 3) or (3,) PID gains (Kp, Ki, Kd).
+        cfg: TuneConfig.
+        key: PRNG key for sensor noise (default from ``cfg.sensor.noise_seed``).
+
+    Returns:
+        (N,) NumPy fitness, lower is better, never NaN. With ``cfg.robust.samples`` > 0 it is
+        the robust aggregate over the scenarios (``key`` is then unused: each scenario has
+        its own noise draw).
+    """
+    out = _score(cfg, gains, key, lambda obj, args, batch: objective.fitness(obj, batch, args))
+    chex.assert_rank(out, 1)
+    return out
+
+
+def value_and_gradient(gains, cfg: TuneConfig, key=None):
+    """Fitness and its gradient for a batch of gains, of the same objective as ``evaluate``
+    (the robust aggregate with ``[robust]``).
+
+    Args:
+        gains: (N, 3) or (3,) PID gains.
+        cfg: TuneConfig.
+        key: PRNG key for sensor noise (default from ``cfg.sensor.noise_seed``).
+
+    Returns:
+        ((N,) fitness, (N, 3) gradient) as NumPy arrays; non-finite gradients are 0. See
+        ``wfjax.objective`` for how kinks (min, clamps, collision) are differentiated.
+    """
+    fitness, grad = _score(
+        cfg, gains, key, lambda obj, args, batch: objective.value_and_gradient(obj, batch, args)
+    )
+    return np.asarray(fitness), np.asarray(grad)
+
+
+def gradient(gains, cfg: TuneConfig, key=None) -> np.ndarray:
+    """d fitness / d (Kp, Ki, Kd) at one gain set: (3,) -> (3,)."""
+    arr = np.asarray(gains)
+    if arr.shape != (3,):
+        raise ValueError(f"gains has shape {arr.shape}: gradient takes one gain set (3,)")
+    return value_and_gradient(arr, cfg, key)[1][0]
+
+
+def lap_length(cfg: TuneConfig) -> float | None:
+    """Length of the followed wall of a closed course (one lap, cm); None for an open one."""
+    geo = cfg.geometry
+    if not geo.closed:
+        return None
+    walls = geo.walls[geo.followed]
+    return float(np.linalg.norm(walls[:, 1] - walls[:, 0], axis=-1).sum())
+
+
+def simulate(gains, cfg: TuneConfig | None = None, key=None) -> Trajectory:
+    """Simulate one run of the nominal course with the trajectory path.
+
+    Args:
+        gains: (3,) PID gains (Kp, Ki, Kd).
+        cfg: TuneConfig (default ``TuneConfig()``).
+        key: PRNG key for sensor noise (default from ``cfg.sensor.noise_seed``).
+
+    Returns:
+        Trajectory of NumPy arrays.
+    """
+    cfg = TuneConfig() if cfg is None else cfg
+
+    def compute(obj, args, batch):
+        if batch.shape[0] != 1:
+            raise ValueError(f"gains has shape {tuple(batch.shape)}: simulate takes one gain set (3,)")
+        return objective.trace(batch[0], args[0], obj.static, args[1])
+
+    summary, trace = _score(cfg, gains, key, compute, nominal=True)
+    return Trajectory(
+        t=np.arange(cfg.simulation.steps) * cfg.simulation.dt,
+        walls=np.asarray(cfg.geometry.walls),
+        summary={k: np.asarray(v).item() for k, v in summary._asdict().items()},
+        **{k: np.asarray(v) for k, v in trace._asdict().items()},
+    )
+
+
+# --------------------------------------------------------------------------- tuning
+def _check_seeds(seeds) -> list[int]:
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise ValueError("seeds=[] is invalid: must hold at least one seed")
+    for seed in seeds:
+        if not 0 <= seed < 2**32:
+            raise ValueError(f"seed={seed} is invalid: must be an integer in [0, 2**32)")
+    return seeds
+
+
+def minimize_seeds(
+    fn: Callable, cfg: TuneConfig, seeds, progress: Progress | None = None
+) -> list[TuneResult]:
+    """``minimize`` for many seeds at once: all colonies in one compiled program."""
+    seeds = _check_seeds(seeds)
+    obj, args = objective.from_function(fn)
+    configs = [dataclasses.replace(cfg, seed=seed) for seed in seeds]
+    carry, histories, timing = driver.run(configs, obj, args, progress)
+    best = np.asarray(carry.best_gains)
+    fitness = np.asarray(sanitize(obj.fitness(best, args)))
+    return [
+        TuneResult(
+            tuple(float(g) for g in best[s]), float(fitness[s]), histories[s], timing, c, {}, versions()
+        )
+        for s, c in enumerate(configs)
+    ]
+
+
+def minimize(fn: Callable, cfg: TuneConfig | None = None, progress: Progress | None = None) -> TuneResult:
+    """Minimise any jax-traceable ``fn: (N, 3) -> (N,)`` with ``cfg.optimizer``.
+
+    The optimiser searches the gain bounds of ``cfg.encoding``; population, generations,
+    seed and hyperparameters come from ``cfg``. The simulator sections are not used.
+
+    Args:
+        fn: batched objective, lower is better; NaN counts as +inf.
+        cfg: TuneConfig (default ``TuneConfig()``).
+        progress: called after each chunk as ``progress(done, total, best, mean)``.
+    """
+    cfg = TuneConfig() if cfg is None else cfg
+    return minimize_seeds(fn, cfg, [cfg.seed], progress)[0]
+
+
+def tune_seeds(
+    cfg: TuneConfig | None = None, seeds=(0,), progress: Progress | None = None
+) -> list[TuneResult]:
+    """Tune one colony per seed, all vmapped (and sharded) in one compiled program.
+
+    ``tune_seeds(cfg, [s])[0]`` equals ``tune(replace(cfg, seed=s))``: ``tune`` is this
+    with one seed. The timing of each result is that of the whole batch.
+
+    Args:
+        cfg: TuneConfig; its ``seed`` is replaced by each of ``seeds``.
+        seeds: integers in [0, 2**32).
+        progress: called after each chunk as ``progress(done, total, best, mean)``.
+    """
+    cfg = TuneConfig() if cfg is None else cfg
+    seeds = _check_seeds(seeds)
+    return tune_many([dataclasses.replace(cfg, seed=seed) for seed in seeds], progress)
+
+
+def _check_many(configs) -> list[TuneConfig]:
+    """Configurations that can share one program: equal but for ``seed`` and the numbers in
+    the sections of their optimisers (the same structure: population, digits, sizes)."""
+    configs = list(configs)
+    if not configs:
+        raise ValueError("configs=[] is invalid: must hold at least one TuneConfig")
+    first = configs[0]
+    for k, c in enumerate(configs):
+        if not isinstance(c, TuneConfig):
+            raise ValueError(f"configs[{k}]={c!r} is invalid: must be a TuneConfig")
+    names = optimizers.stages(first.optimizer)
+    for k, c in enumerate(configs):
+        _check_seeds([c.seed])
+        for f in dataclasses.fields(TuneConfig):
+            if f.name not in ("seed", *names) and getattr(c, f.name) != getattr(first, f.name):
+                raise ValueError(
+                    f"configs[{k}].{f.name} differs from configs[0].{f.name}: colonies run together "
+                    f"may differ only in seed and in the numbers of {' and '.join(names)}"
+                )
+        for index, name in enumerate(names):
+            ours, theirs = driver.stage_configs([c, first], name, first=index == 0)
+            if optimizers.make(ours) is not optimizers.make(theirs):
+                raise ValueError(
+                    f"configs[{k}].{name} differs from configs[0].{name} in structure (a size or a "
+                    "choice, not a number): such colonies need separate programs"
+                )
+    return configs
+
+
+def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
+    """Tune one colony per configuration, all in one compiled program.
+
+    The configurations may differ in ``seed`` and in the numbers of their optimiser's section
+    (alpha, beta, evaporation, Q of the ACA; rates of the GA; ...), which are traced params:
+    a sensitivity study over many seeds of many settings is one call. They may not differ in
+    structure (population, encoding, archive size, schedule). ``tune_many([cfg])[0]`` equals
+    ``tune(cfg)``.
+
+    Args:
+        configs: TuneConfigs equal but for ``seed`` and their optimiser's numbers.
+        progress: called after each chunk as ``progress(done, total, best, mean)``.
+    """
+    configs = _check_many(configs)
+    cfg = configs[0]
+    best_gains = np.zeros((len(configs), 3), np.float32)
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
+        # Compile the final summary's program on the other core while the run compiles and runs;
+        # its result (or its exception) is collected below.
+        warm_up = pool.submit(_final_scores, best_gains, cfg)
+        with objective.precision_scope(cfg):
+            obj, args = objective.from_config(cfg)
+            carry, histories, timing = driver.run(configs, obj, args, progress)
+        warm_up.result()
+    best_gains = np.asarray(carry.best_gains)
+    summaries, fitness = _final_scores(best_gains, cfg)
+    results = []
+    for s, config in enumerate(configs):
+        summary = {k: np.asarray(v)[s].item() for k, v in summaries._asdict().items()}
+        if cfg.robust.samples:  # fitness is the robust aggregate; summary the nominal run
+            summary["nominal_fitness"] = summary["fitness"]
+            summary["fitness"] = float(fitness[s])
+        gains = tuple(float(g) for g in best_gains[s])
+        results.append(
+            TuneResult(gains, summary["fitness"], histories[s], timing, config, summary, versions())
+        )
+    return results
+
+
+def _final_scores(gains, cfg):
+    """(nominal Summary, objective fitness) of the final gains."""
+    summaries = summarize(gains, cfg)
+    return summaries, (evaluate(gains, cfg) if cfg.robust.samples else summaries.fitness)
+
+
+def tune(cfg: TuneConfig | None = None, progress: Progress | None = None) -> TuneResult:
+    """Tune the PID gains on the simulator: ``minimize`` of the fitness that ``evaluate`` computes.
+
+    Args:
+        cfg: TuneConfig (default: the paper's ACA settings on the default course).
+        progress: called after each chunk as ``progress(done, total, best, mean)``.
+
+    Returns:
+        TuneResult; ``result.fitness == evaluate(result.gains, cfg)[0]``.
+    """
+    cfg = TuneConfig() if cfg is None else cfg
+    return tune_seeds(cfg, [cfg.seed], progress)[0]

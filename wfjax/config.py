@@ -1,0 +1,169 @@
+"""``TuneConfig``: the whole configuration of a run, and its TOML and dict forms.
+
+It is assembled from sections that live beside their code: the simulator's
+(``wfjax.sim.config``), the search space (``wfjax.optimizers.encoding``), one per registered
+optimiser (``wfjax.optimizers.*``, a field of the optimiser's name) and robust tuning
+(``wfjax.robust``). Every section checks itself when built (``wfjax.checks``); a bad value
+raises ``ValueError`` naming the field, the value and what is allowed, and
+``dataclasses.replace`` re-runs the checks. Units: cm, s, rad.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import tomllib
+from dataclasses import field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from wfjax import files, optimizers
+from wfjax.checks import fail, integer
+from wfjax.optimizers.encoding import EncodingConfig
+from wfjax.robust import RobustConfig
+from wfjax.sim import course as _course
+from wfjax.sim.config import ControllerConfig, CourseConfig, RobotConfig, SensorConfig, SimulationConfig
+
+SECTIONS: dict[str, type] = {
+    "course": CourseConfig,
+    "robot": RobotConfig,
+    "sensor": SensorConfig,
+    "controller": ControllerConfig,
+    "simulation": SimulationConfig,
+    "encoding": EncodingConfig,
+    **optimizers.sections(),
+    "robust": RobustConfig,
+}
+"""Section name -> its dataclass; each is a field of ``TuneConfig``."""
+
+
+class _TuneConfigMethods:
+    """Checks and views of ``TuneConfig`` (its fields are made from ``SECTIONS`` below)."""
+
+    def __post_init__(self):
+        optimizers.stages(self.optimizer)
+        integer("seed", self.seed, 0, 2**32 - 1)
+        integer("population", self.population, 2, 10_000_000)
+        integer("generations", self.generations, 1, 10_000_000)
+        integer("chunk", self.chunk, 1)
+        for name, cls in SECTIONS.items():
+            section = getattr(self, name)
+            if not isinstance(section, cls):
+                fail(name, section, f"a {cls.__name__}")
+            if hasattr(section, "check"):  # checks against the rest of the configuration
+                section.check(self)
+        self._check_start()
+
+    def _check_start(self) -> None:
+        geo = self.geometry
+        pose = geo.start
+        clearance = float(_course.point_segment_distance(pose[None, :2], geo.walls).min())
+        if clearance <= self.robot.body_radius:
+            fail(
+                "course.start",
+                tuple(pose.tolist()),
+                f"a pose farther than robot.body_radius = {self.robot.body_radius} cm from every "
+                f"wall (it is {clearance:.3g} cm from the nearest)",
+            )
+        if geo.closed:
+            verts = geo.walls[geo.followed, 0, :]
+            if not _course.point_in_polygon(pose[:2], verts):
+                fail("course.start", tuple(pose.tolist()), "a pose inside the room")
+
+    @property
+    def geometry(self) -> _course.CourseGeometry:
+        """The course's walls, followed wall and start pose (setpoint distance off the wall)."""
+        return self.course.geometry(self.controller.setpoint)
+
+    @property
+    def gain_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower (3,), upper (3,)) gain bounds of the search space."""
+        return self.encoding.lower, self.encoding.upper
+
+    def to_dict(self) -> dict:
+        """Plain dict (TOML/JSON-able)."""
+        return _to_plain(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> TuneConfig:
+        """Build from a nested dict, rejecting unknown keys with a did-you-mean."""
+        return _from_dict(cls, data, "")
+
+
+TuneConfig = dataclasses.make_dataclass(
+    "TuneConfig",
+    [
+        ("optimizer", str, field(default="aca")),
+        ("seed", int, field(default=0)),
+        ("population", int, field(default=50)),
+        ("generations", int, field(default=300)),
+        ("chunk", int, field(default=50)),
+        *((name, cls, field(default_factory=cls)) for name, cls in SECTIONS.items()),
+    ],
+    bases=(_TuneConfigMethods,),
+    frozen=True,
+)
+TuneConfig.__module__ = __name__  # make_dataclass's module= is Python 3.12+
+TuneConfig.__doc__ = f"""Everything a tuning run needs (a frozen dataclass).
+
+Top-level fields: ``optimizer`` (one of {optimizers.registered()} or a chain such as
+``aca+adam``), ``seed``, ``population`` (ants or individuals per generation),
+``generations``, ``chunk`` (generations per compiled call, for progress; does not change
+results). Sections, each a field of the same name: {", ".join(SECTIONS)}.
+"""
+
+
+def _to_plain(obj):
+    if dataclasses.is_dataclass(obj):
+        out = {}
+        for f in dataclasses.fields(obj):
+            value = _to_plain(getattr(obj, f.name))
+            if value is not None:
+                out[f.name] = value
+        return out
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, tuple):
+        return [_to_plain(v) for v in obj]
+    return obj
+
+
+def _from_dict(cls, data: Any, prefix: str):
+    if not isinstance(data, dict):
+        fail(prefix.rstrip(".") or "config", data, "a table")
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in data.items():
+        if key not in names:
+            close = difflib.get_close_matches(key, list(names), n=1)
+            hint = f"; did you mean '{prefix}{close[0]}'?" if close else ""
+            raise ValueError(f"unknown key '{prefix}{key}'{hint} (known: {', '.join(names)})")
+        if cls is TuneConfig and key in SECTIONS:
+            kwargs[key] = _from_dict(SECTIONS[key], value, f"{key}.")
+        else:
+            kwargs[key] = _to_tuple(value)
+    return cls(**kwargs)
+
+
+def _to_tuple(value):
+    if isinstance(value, list):
+        return tuple(_to_tuple(v) for v in value)
+    return value
+
+
+def load_config(path: str | Path) -> TuneConfig:
+    """Read a TOML file mirroring ``TuneConfig``: top-level fields at the top, each section
+    a table (``[aca]``, ``[course]``, ...). Omitted keys keep their defaults.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: TOML syntax error (with its line), unknown key, or invalid value.
+    """
+    text = files.read_text(path, "config file")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"{path}: TOML syntax error: {err}") from None
+    return TuneConfig.from_dict(data)

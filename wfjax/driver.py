@@ -1,0 +1,198 @@
+"""The generation loop: S colonies, one compiled ``lax.scan`` over generations.
+
+A run is compiled once per chunk length (AOT, kept in a bounded cache, so a second run with
+the same structure does not recompile) and called chunk by chunk so that progress can be
+reported; the key of generation g is ``fold_in(key(seed), g)``, so chunking never changes
+results. Each generation is ask -> score all S x N candidates through the Objective in one
+call -> tell, inside the scan; the colonies' optimiser params are traced and vmapped, so
+colonies that differ only in numbers share the program. A chain ("aca+adam") runs its
+stages one after another, each later stage starting from the best gains so far.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import functools
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from wfjax import optimizers
+from wfjax.optimizers.base import sanitize
+from wfjax.results import History, Timing
+
+Progress = Callable[[int, int, float, float], None]
+
+
+class Carry(NamedTuple):
+    """The scan's carry for S colonies (every leaf has a leading S axis)."""
+
+    opt_state: Any
+    best_gains: jax.Array  # (S, 3) float32
+    best_fitness: jax.Array  # (S,) float32
+    key: jax.Array  # (S,) PRNG keys
+
+
+def _generation(optimizer, objective, args, opt_params, carry: Carry, generation):
+    """One generation of S colonies: ask, score all S x N candidates in one call, tell."""
+    keys = jax.vmap(jax.random.fold_in, (0, None))(carry.key, generation)
+    gains, population = jax.vmap(optimizer.ask)(keys, carry.opt_state, opt_params)  # (S, N, 3)
+    seeds, n = gains.shape[0], gains.shape[1]
+    flat_gains = gains.reshape(seeds * n, 3)
+    if optimizer.uses_gradient:
+        flat, grad = objective.value_and_gradient(flat_gains, args)
+        grad = grad.reshape(seeds, n, 3)
+    else:
+        flat = objective.fitness(flat_gains, args)
+    fitness = sanitize(jnp.asarray(flat, jnp.float32).reshape(seeds, n))
+    if optimizer.uses_gradient:
+        opt_state = jax.vmap(optimizer.tell)(carry.opt_state, population, fitness, opt_params, grad)
+    else:
+        opt_state = jax.vmap(optimizer.tell)(carry.opt_state, population, fitness, opt_params)
+    k = jnp.argmin(fitness, axis=1)
+    generation_best = jnp.take_along_axis(fitness, k[:, None], axis=1)[:, 0]
+    candidate = jnp.take_along_axis(gains, k[:, None, None], axis=1)[:, 0]
+    improved = generation_best < carry.best_fitness
+    best_gains = jnp.where(improved[:, None], candidate, carry.best_gains)
+    best_fitness = jnp.where(improved, generation_best, carry.best_fitness)
+    # The whole generation's fitness goes back to the host, which takes its mean: a sum
+    # inside would be split over devices and its rounding would depend on their number.
+    record = (best_fitness, fitness, best_gains)
+    return Carry(opt_state, best_gains, best_fitness, carry.key), record
+
+
+def _chunk(carry, first, args, opt_params, optimizer, objective, length):
+    step = lambda c, g: _generation(optimizer, objective, args, opt_params, c, g)  # noqa: E731
+    return jax.lax.scan(step, carry, first + jnp.arange(length))
+
+
+_chunk_jit = jax.jit(_chunk, static_argnames=("optimizer", "objective", "length"))
+_COMPILED: collections.OrderedDict = collections.OrderedDict()  # LRU of compiled chunks
+_COMPILED_MAX = 32
+
+
+def _compiled_chunk(carry, first, args, opt_params, optimizer, objective, length):
+    """AOT-compile (and cache) a chunk; return (executable, compile seconds)."""
+    signature = jax.tree_util.tree_map(
+        lambda a: (jnp.shape(a), jnp.result_type(a)), (carry, first, args, opt_params)
+    )
+    cache_key = (optimizer, objective, length, str(signature), jax.config.jax_enable_x64)
+    if cache_key in _COMPILED:
+        _COMPILED.move_to_end(cache_key)
+        return _COMPILED[cache_key], 0.0
+    start = time.perf_counter()
+    executable = _chunk_jit.lower(
+        carry, first, args, opt_params, optimizer=optimizer, objective=objective, length=length
+    ).compile()
+    _COMPILED[cache_key] = executable
+    while len(_COMPILED) > _COMPILED_MAX:  # user functions passed to minimize are new keys each time
+        _COMPILED.popitem(last=False)
+    return executable, time.perf_counter() - start
+
+
+@functools.partial(jax.jit, static_argnames=("optimizer",))
+def _init_carry(optimizer, seeds, opt_params):
+    """Carry of S colonies; colony s depends on seeds[s] and its own params only."""
+
+    def one(seed, params):
+        init_key, key = jax.random.split(jax.random.key(seed))
+        return Carry(
+            opt_state=optimizer.init(init_key, params),
+            best_gains=jnp.zeros(3, jnp.float32),
+            best_fitness=jnp.asarray(jnp.inf, jnp.float32),
+            key=key,
+        )
+
+    return jax.vmap(one)(seeds, opt_params)
+
+
+def stacked_params(configs, name: str):
+    """Optimiser ``name``'s params of each configuration, stacked on a leading colony axis."""
+    parts = [optimizers.params(c, name) for c in configs]
+    return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *parts)
+
+
+def stage_configs(configs, name: str, first: bool):
+    """The configurations as seen by one stage of a chain (``optimizer`` = the stage; a later
+    stage runs its own ``steps`` as ``generations``)."""
+    if first:
+        return [dataclasses.replace(c, optimizer=name) for c in configs]
+    steps = optimizers.base.entry(name).stage_steps
+    return [dataclasses.replace(c, optimizer=name, generations=steps(c)) for c in configs]
+
+
+def run(configs, objective, args, progress: Progress | None = None):
+    """Run one colony per configuration (equal but for seeds and optimiser numbers).
+
+    Returns:
+        (final Carry (NumPy), [History per colony], Timing); the stages of a chain are
+        concatenated in the histories and summed in the timing.
+    """
+    names = optimizers.stages(configs[0].optimizer)
+    carry = None
+    histories = None
+    compile_s = run_s = 0.0
+    generations = 0
+    for index, name in enumerate(names):
+        stage = stage_configs(configs, name, first=index == 0)
+        optimizer = optimizers.make(stage[0])
+        opt_params = stacked_params(stage, name)
+        if carry is None:
+            seeds = np.asarray([c.seed for c in stage], np.uint32)
+            carry = _init_carry(optimizer, seeds, opt_params)
+        else:  # start from the best so far, keeping its record (never worse than before)
+            start = jax.vmap(optimizer.init_at)(jnp.asarray(carry.best_gains), opt_params)
+            carry = carry._replace(opt_state=start)
+        carry, parts, timing = _run_chunks(stage[0], optimizer, opt_params, carry, objective, args, progress)
+        histories = (
+            parts if histories is None else [_concat(a, b) for a, b in zip(histories, parts, strict=True)]
+        )
+        compile_s += timing.compile_s
+        run_s += timing.run_s
+        generations += stage[0].generations
+    return carry, histories, Timing(compile_s, run_s, 1000.0 * run_s / generations)
+
+
+def _concat(a: History, b: History) -> History:
+    return History(*(np.concatenate(parts) for parts in zip(a, b, strict=True)))
+
+
+def _run_chunks(cfg, optimizer, opt_params, carry, objective, args, progress):
+    records = []
+    compile_s = run_s = 0.0
+    done = 0
+    while done < cfg.generations:
+        length = min(cfg.chunk, cfg.generations - done)
+        first = jnp.asarray(done, jnp.int32)
+        executable, seconds = _compiled_chunk(carry, first, args, opt_params, optimizer, objective, length)
+        compile_s += seconds
+        start = time.perf_counter()
+        carry, record = executable(carry, first, args, opt_params)
+        record = jax.device_get(record)
+        run_s += time.perf_counter() - start
+        records.append(record)
+        done += length
+        if progress is not None:
+            best_now = float(np.min(record[0][-1]))
+            progress(done, cfg.generations, best_now, float(finite_mean(record[1][-1])[0]))
+    best, fitness, gains = (np.concatenate(parts) for parts in zip(*records, strict=True))
+    num_colonies = best.shape[1]
+    histories = [
+        History(best[:, s], finite_mean(fitness[:, s]), fitness[:, s].min(axis=1), gains[:, s])
+        for s in range(num_colonies)
+    ]
+    timing = Timing(compile_s, run_s, 1000.0 * run_s / cfg.generations)
+    return jax.device_get(carry), histories, timing
+
+
+def finite_mean(fitness: np.ndarray) -> np.ndarray:
+    """(G, N) -> (G,) mean of each generation's finite values (float64; inf if none)."""
+    finite = np.isfinite(fitness)
+    total = np.where(finite, fitness, 0.0).astype(np.float64).sum(axis=1)
+    count = finite.sum(axis=1)
+    return np.where(count > 0, total / np.maximum(count, 1), np.inf)

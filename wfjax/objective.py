@@ -1,0 +1,195 @@
+"""The objective: what a call scores, in one place for every entry point.
+
+``evaluate``, ``summarize``, ``value_and_gradient``, ``gradient``, ``tune``, ``minimize`` and the
+robust mode all score gains through an ``Objective`` (a hashable description, static under
+jit) and its ``args`` (a pytree of arrays, traced):
+
+- ``nominal``: the configured course; args ``(SimParams, noise key)``;
+- ``robust``: the aggregate over ``cfg.robust``'s stacked scenarios; args ``(stacked
+  SimParams, (S,) noise keys)``;
+- ``user``: any jax-traceable ``fn: (N, 3) -> (N,)`` (``minimize``); args ``()``.
+
+The candidate axis is padded to a whole number of candidates per device and sharded over
+all local devices here, once, for all of them (``wfjax.devices``).
+
+How the gradient is taken where the simulation is not smooth (a documented choice): it is
+the exact derivative of the branch that the simulation takes, computed on the very fitness
+that ``evaluate`` returns (the robust aggregate included); nothing is smoothed.
+
+- ``min`` over rays and walls: the derivative flows to the ray/wall that is the minimum;
+- clamps (output, integral, wheel speeds, the shortfall): zero where a clamp is active;
+- the collision switch and ``where`` masks: the derivative of the branch taken;
+- rounding in the lap unwrapping: zero; ``worst`` and ``cvar``: the selected scenarios.
+
+So in a smooth region it agrees with central finite differences; at a kink it is one of
+the one-sided derivatives. Through long chaotic runs (a robot that chatters at corners)
+gradients can be large and uninformative: polish a good solution (``aca+adam``) with them.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from wfjax import devices, robust, sim
+
+
+class Objective(NamedTuple):
+    """What is scored (hashable; static under jit).
+
+    Attributes:
+        kind: ``nominal``, ``robust`` or ``user``.
+        static: the rollout's RolloutStatic (nominal, robust).
+        aggregate, cvar_alpha: how scenarios are combined (robust).
+        fn: the user's batched function (user).
+    """
+
+    kind: str
+    static: sim.RolloutStatic | None = None
+    aggregate: str = "mean"
+    cvar_alpha: float = 0.2
+    fn: Callable | None = None
+
+    def fitness(self, gains: jax.Array, args) -> jax.Array:
+        """(N, 3) gains -> (N,) fitness, lower is better; traceable."""
+        n = gains.shape[0]
+        padded = devices.shard_candidates(devices.pad_candidates(gains, devices.padded_size(n)))
+        if self.kind == "user":
+            return self.fn(padded)[:n]
+        if self.kind == "nominal":
+            params, key = args
+            return _rollouts(padded, params, self.static, key).fitness[:n]
+        stacked, keys = args
+        per_scenario = jax.vmap(lambda p, k: _rollouts(padded, p, self.static, k).fitness)(stacked, keys)
+        return robust.aggregate(per_scenario, self.aggregate, self.cvar_alpha)[:n]
+
+    def value_and_gradient(self, gains: jax.Array, args):
+        """(N, 3) -> ((N,) fitness, (N, 3) d fitness / d gains, non-finite entries 0); traceable.
+
+        Candidates are independent, so each one's gradient is the vector-Jacobian product of
+        the batch with a vector of ones.
+        """
+        value, pullback = jax.vjp(lambda g: self.fitness(g, args), gains)
+        (grad,) = pullback(jnp.ones_like(value))
+        return value, jnp.where(jnp.isfinite(grad), grad, 0.0)
+
+
+def _rollouts(gains, params, static, key):
+    return jax.vmap(lambda g: sim.rollout(g, params, static, key))(gains)
+
+
+def summaries(gains, params, static, key) -> sim.Summary:
+    """Nominal per-candidate Summary of a (N, 3) batch, sharded like ``Objective.fitness``."""
+    n = gains.shape[0]
+    padded = devices.shard_candidates(devices.pad_candidates(gains, devices.padded_size(n)))
+    return jax.tree_util.tree_map(lambda a: a[:n], _rollouts(padded, params, static, key))
+
+
+def precision_scope(cfg):
+    """Context in which arrays of the configured precision can be built and traced."""
+    return jax.enable_x64(cfg.simulation.precision == "float64")
+
+
+@functools.lru_cache(maxsize=32)
+def _nominal_args(course, robot, sensor, controller, simulation, dtype, num_devices):
+    del num_devices  # part of the key: arrays are placed on every device
+    params, static = sim.sim_params(_SimView(course, robot, sensor, controller, simulation), dtype)
+    return devices.replicate(params), static
+
+
+@functools.lru_cache(maxsize=16)
+def _default_key(seed: int, x64: bool, num_devices: int):
+    del x64, num_devices  # part of the key
+    return devices.replicate(jax.random.key(seed))
+
+
+_ROBUST: dict = {}  # scenario stacks, keyed on the sections they depend on
+_ROBUST_MAX = 8
+
+
+def _robust_args(cfg):
+    key = (cfg.robust, cfg.course, cfg.robot, cfg.sensor, cfg.controller, cfg.simulation)
+    key = (*key, devices.device_count())
+    if key not in _ROBUST:
+        stacked, static, keys = robust.stacked_params(cfg)
+        _ROBUST[key] = (devices.replicate(stacked), static, devices.replicate(keys))
+        while len(_ROBUST) > _ROBUST_MAX:
+            _ROBUST.pop(next(iter(_ROBUST)))
+    return _ROBUST[key]
+
+
+class _SimView(NamedTuple):
+    """The simulator's sections of a TuneConfig (what ``sim.sim_params`` reads)."""
+
+    course: object
+    robot: object
+    sensor: object
+    controller: object
+    simulation: object
+
+
+def nominal(cfg, key=None) -> tuple[Objective, tuple]:
+    """The nominal course's Objective and args ``(SimParams, key)``; call inside
+    ``precision_scope(cfg)``. ``key`` defaults to ``jax.random.key(cfg.sensor.noise_seed)``."""
+    params, static = _nominal_args(
+        cfg.course,
+        cfg.robot,
+        cfg.sensor,
+        cfg.controller,
+        cfg.simulation,
+        cfg.simulation.precision,
+        devices.device_count(),
+    )
+    if key is None:
+        key = _default_key(cfg.sensor.noise_seed, jax.config.jax_enable_x64, devices.device_count())
+    return Objective("nominal", static), (params, key)
+
+
+def from_config(cfg, key=None) -> tuple[Objective, tuple]:
+    """The Objective a TuneConfig asks for, and its args: the robust aggregate when
+    ``cfg.robust.samples`` > 0 (``key`` is then unused: each scenario has its own noise
+    draw), else the nominal course. Call inside ``precision_scope(cfg)``."""
+    if not cfg.robust.samples:
+        return nominal(cfg, key)
+    stacked, static, keys = _robust_args(cfg)
+    return Objective("robust", static, cfg.robust.aggregate, float(cfg.robust.cvar_alpha)), (stacked, keys)
+
+
+def from_function(fn: Callable) -> tuple[Objective, tuple]:
+    """A user's batched ``fn: (N, 3) -> (N,)`` as an Objective (args ``()``)."""
+    return Objective("user", fn=fn), ()
+
+
+def as_gain_batch(gains, dtype) -> jax.Array:
+    """(N, 3) or (3,) gains -> (N, 3) array of ``dtype``; a ValueError for any other shape."""
+    arr = jnp.asarray(gains, dtype=dtype)
+    if arr.ndim == 1:
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ValueError(f"gains has shape {tuple(arr.shape)}: must be (N, 3) or (3,) (Kp, Ki, Kd)")
+    return arr
+
+
+@functools.partial(jax.jit, static_argnames=("objective",))
+def fitness(objective: Objective, gains, args):
+    """Compiled ``objective.fitness``."""
+    return objective.fitness(gains, args)
+
+
+@functools.partial(jax.jit, static_argnames=("objective",))
+def value_and_gradient(objective: Objective, gains, args):
+    """Compiled ``objective.value_and_gradient``."""
+    return objective.value_and_gradient(gains, args)
+
+
+compiled_summaries = jax.jit(summaries, static_argnames=("static",))
+
+
+@functools.partial(jax.jit, static_argnames=("static",))
+def trace(gains, params, static, key):
+    """Compiled trajectory path of one (3,) gain set: (Summary, Trace)."""
+    return sim.rollout(gains, params, static, key, record=True)

@@ -1,0 +1,1 @@
+"""Reports: the reproduction of the paper's claims, its metrics and statistics."""

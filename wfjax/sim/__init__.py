@@ -1,0 +1,18 @@
+"""The simulator's traceable core: pure functions of arrays, composable under jit, vmap, grad.
+
+``sim_params(cfg)`` turns a configuration into ``SimParams`` (a pytree of arrays, vmappable
+over scenarios) and ``RolloutStatic`` (Python sizes, static under jit); ``rollout(gains,
+params, static, key)`` runs one robot as a single ``lax.scan`` and returns its ``Summary``
+(or also its per-step ``Trace``). Modules: ``course`` (walls, presets), ``sensor`` (ray
+casting), ``robot`` (differential drive), ``controller`` (PID), ``rollout`` (the loop),
+``config`` (their configuration sections).
+
+Example::
+
+    params, static = wfjax.sim.sim_params(wfjax.TuneConfig())
+    fitness = jax.jit(jax.vmap(lambda g: wfjax.sim.rollout(g, params, static).fitness))(gains)
+"""
+
+from wfjax.sim.rollout import RolloutStatic, SimParams, Summary, Trace, rollout, sim_params, wall_arrays
+
+__all__ = ["RolloutStatic", "SimParams", "Summary", "Trace", "rollout", "sim_params", "wall_arrays"]

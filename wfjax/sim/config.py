@@ -1,0 +1,197 @@
+"""Configuration sections of the simulator: course, robot, sensor, controller, simulation.
+
+Frozen dataclasses that check themselves when built (``wfjax.checks``); units cm, s, rad.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from wfjax.checks import choice, fail, integer, number, points, triple
+from wfjax.sim import course as _course
+
+OBJECTIVES = ("mse", "rmse", "iae", "itae")
+PRECISIONS = ("float32", "float64")
+
+
+@dataclass(frozen=True)
+class CourseConfig:
+    """The walls. ``preset`` is one of ``straight``, ``rectangle``, ``l_room`` (default),
+    ``corridor``, or ``custom`` with ``polygon`` (a closed room) or ``polyline`` (an open
+    followed wall), cm. ``extra_walls`` adds segments ``[[x1, y1], [x2, y2]]``. ``start`` is
+    ``(x cm, y cm, theta rad)``; by default the robot starts on the first followed segment,
+    at the setpoint distance, driving with the wall on its right.
+    """
+
+    preset: str = "l_room"
+    polygon: tuple | None = None
+    polyline: tuple | None = None
+    extra_walls: tuple = ()
+    start: tuple | None = None
+
+    def __post_init__(self):
+        choice("course.preset", self.preset, (*_course.PRESETS, "custom"))
+        if self.preset == "custom":
+            if (self.polygon is None) == (self.polyline is None):
+                fail(
+                    "course.polygon/course.polyline",
+                    (self.polygon, self.polyline),
+                    "exactly one of them given when course.preset='custom'",
+                )
+        elif self.polygon is not None or self.polyline is not None:
+            fail("course.preset", self.preset, "'custom' when course.polygon or course.polyline is given")
+        if self.polygon is not None:
+            object.__setattr__(self, "polygon", points("course.polygon", self.polygon, 3))
+            if abs(_course.signed_area(np.asarray(self.polygon))) < 1e-9:
+                fail("course.polygon", self.polygon, "a polygon with non-zero area")
+        if self.polyline is not None:
+            object.__setattr__(self, "polyline", points("course.polyline", self.polyline, 2))
+        extra = []
+        for k, seg in enumerate(self.extra_walls):
+            pts = points(f"course.extra_walls[{k}]", seg, 2)
+            if len(pts) != 2:
+                fail(f"course.extra_walls[{k}]", seg, "a segment [[x1, y1], [x2, y2]]")
+            extra.append(pts)
+        object.__setattr__(self, "extra_walls", tuple(extra))
+        if self.start is not None:
+            start = triple("course.start", self.start, "three finite numbers (x cm, y cm, theta rad)")
+            object.__setattr__(self, "start", start)
+        walls = self.walls
+        lengths = np.linalg.norm(walls[:, 1] - walls[:, 0], axis=-1)
+        if np.any(lengths < 1e-6):
+            k = int(np.argmin(lengths))
+            fail(f"course.walls[{k}]", walls[k].tolist(), "a segment of non-zero length")
+
+    def geometry(self, distance: float = 20.0) -> _course.CourseGeometry:
+        """Walls, followed wall and default start pose ``distance`` cm off the wall."""
+        if self.preset != "custom":
+            geo = _course.preset_geometry(self.preset, distance)
+        elif self.polygon is not None:
+            geo = _course.room_geometry(self.polygon, distance)
+        else:
+            geo = _course.wall_geometry(self.polyline, distance)
+        if self.extra_walls:
+            geo = geo._replace(walls=np.concatenate([geo.walls, np.asarray(self.extra_walls)]))
+        if self.start is not None:
+            geo = geo._replace(start=np.asarray(self.start, dtype=np.float64))
+        return geo
+
+    @property
+    def walls(self) -> np.ndarray:
+        """(num_walls, 2, 2) wall segments, cm."""
+        return self.geometry().walls
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """The paper's differential-drive robot: ``wheel_base`` L = 10 cm, ``wheel_radius``
+    R = 3.5 cm; ``body_radius`` (cm) for collisions; constant forward ``speed`` (cm/s);
+    each wheel's angular speed is limited to ``max_wheel_speed`` (rad/s)."""
+
+    wheel_base: float = 10.0
+    wheel_radius: float = 3.5
+    body_radius: float = 6.0
+    speed: float = 20.0
+    max_wheel_speed: float = 15.0
+
+    def __post_init__(self):
+        number("robot.wheel_base", self.wheel_base, 0.0, low_open=True)
+        number("robot.wheel_radius", self.wheel_radius, 0.0, low_open=True)
+        number("robot.body_radius", self.body_radius, 0.0, low_open=True)
+        number("robot.speed", self.speed, 0.0, low_open=True)
+        number("robot.max_wheel_speed", self.max_wheel_speed, 0.0, low_open=True)
+        if self.speed / self.wheel_radius > self.max_wheel_speed:
+            fail(
+                "robot.max_wheel_speed",
+                self.max_wheel_speed,
+                f">= robot.speed / robot.wheel_radius = {self.speed / self.wheel_radius:.4g} rad/s "
+                "so that the robot can drive straight at its speed",
+            )
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Ray-cast range sensor: mount ``angles`` (rad, relative to the heading; negative is
+    to the right), ``max_range`` (cm, returned on a miss), Gaussian ``noise_std`` (cm)
+    drawn from ``noise_seed`` (the noise is part of the scenario: every candidate and every
+    optimiser seed sees the same realisation).
+    The sensed wall distance is the shortest of the rays' ranges. The default is a fan of
+    7 rays from 135 deg right-behind to straight ahead (every 22.5 deg): its shortest ray
+    approximates the distance to the nearest wall on the right, so the robot rounds outer
+    corners at the setpoint and sees the wall ahead at inner corners."""
+
+    angles: tuple = tuple(np.linspace(-3 * math.pi / 4, 0.0, 7).tolist())
+    max_range: float = 100.0
+    noise_std: float = 0.0
+    noise_seed: int = 0
+
+    def __post_init__(self):
+        try:
+            angles = np.atleast_1d(np.asarray(self.angles, dtype=np.float64))
+        except (TypeError, ValueError):
+            angles = np.array([np.nan])
+        if (
+            angles.ndim != 1
+            or angles.size == 0
+            or not np.all(np.isfinite(angles))
+            or np.any(np.abs(angles) > 2 * math.pi)
+        ):
+            fail("sensor.angles", self.angles, "a non-empty list of finite angles in [-2 pi, 2 pi] rad")
+        # A tuple, not an array: the section is frozen and hashed (compiled programs are cached on it).
+        object.__setattr__(self, "angles", tuple(float(a) for a in angles))
+        number("sensor.max_range", self.max_range, 0.0, low_open=True)
+        number("sensor.noise_std", self.noise_std, 0.0)
+        integer("sensor.noise_seed", self.noise_seed, 0, 2**32 - 1)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """PID on ``error = sensed wall distance - setpoint`` (cm); output is the angular
+    velocity command (rad/s), clamped to +-``output_limit``; the integral of the error
+    (cm s) is clamped to +-``integral_limit`` (anti-windup); the derivative is low-pass
+    filtered with time constant ``derivative_filter`` (s; 0 gives the raw difference)."""
+
+    setpoint: float = 20.0
+    output_limit: float = 4.0
+    integral_limit: float = 20.0
+    derivative_filter: float = 0.1
+
+    def __post_init__(self):
+        number("controller.setpoint", self.setpoint, 0.0, low_open=True)
+        number("controller.output_limit", self.output_limit, 0.0, low_open=True)
+        number("controller.integral_limit", self.integral_limit, 0.0)
+        number("controller.derivative_filter", self.derivative_filter, 0.0)
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """Time step ``dt`` (s) and number of ``steps``; the ``objective`` (``mse`` is the
+    paper's eq. 18); penalties, in units of the objective's worst per-step cost:
+    ``crash_weight`` per step left after a collision, ``stall_weight`` times the
+    shortfall of progress below ``min_progress`` x speed x duration. ``precision`` is
+    ``float32`` (default, about 1.4x faster on CPU) or ``float64``."""
+
+    dt: float = 0.05
+    steps: int = 800
+    objective: str = "mse"
+    crash_weight: float = 2.0
+    stall_weight: float = 1.0
+    min_progress: float = 0.5
+    precision: str = "float32"
+
+    def __post_init__(self):
+        number("simulation.dt", self.dt, 0.0, 10.0, low_open=True)
+        integer("simulation.steps", self.steps, 1, 10_000_000)
+        choice("simulation.objective", self.objective, OBJECTIVES)
+        number("simulation.crash_weight", self.crash_weight, 1.0, low_open=True)
+        number("simulation.stall_weight", self.stall_weight, 0.0)
+        number("simulation.min_progress", self.min_progress, 0.0, 1.0)
+        choice("simulation.precision", self.precision, PRECISIONS)
+
+    @property
+    def duration(self) -> float:
+        """Simulated time, s."""
+        return self.dt * self.steps
