@@ -87,6 +87,36 @@ def rollout(gains, cfg):
     def sensed(x, y, theta):
         return min(ray_range(x, y, theta + a, walls, s.max_range) for a in s.angles)
 
+    substeps = max(m.substeps, math.ceil(r.speed * m.dt / (r.body_radius / 2) - 1e-9))
+    h = m.dt / substeps
+    cruise = r.speed / r.wheel_radius
+    wheels = [cruise, cruise]  # actual right, left wheel speeds (rad/s)
+
+    def touching(x, y):
+        return min(point_wall_distance(x, y, a, b)[0] for a, b in walls) <= r.body_radius
+
+    def move(x, y, theta, v, omega):
+        """One sub-step of h seconds at constant (v, omega)."""
+        if m.integrator == "euler":
+            return x + v * math.cos(theta) * h, y + v * math.sin(theta) * h, theta + omega * h
+        if omega == 0.0:
+            return x + v * math.cos(theta) * h, y + v * math.sin(theta) * h, theta
+        # the circle of radius v / omega: exact
+        new_theta = theta + omega * h
+        return (
+            x + v / omega * (math.sin(new_theta) - math.sin(theta)),
+            y - v / omega * (math.cos(new_theta) - math.cos(theta)),
+            new_theta,
+        )
+
+    def lag(actual, command):
+        """(end, mean) of a first-order lag towards command over h seconds."""
+        if r.motor_tau == 0:
+            return command, command
+        end = command + (actual - command) * math.exp(-h / r.motor_tau)
+        mean = command + (actual - command) * r.motor_tau / h * (1 - math.exp(-h / r.motor_tau))
+        return end, mean
+
     x, y, theta = (float(v) for v in geo.start)
     previous_error = sensed(x, y, theta) - c.setpoint
     integral = 0.0
@@ -117,14 +147,15 @@ def rollout(gains, cfg):
         left = (r.speed - omega_cmd * r.wheel_base / 2) / r.wheel_radius
         right = min(max(right, -r.max_wheel_speed), r.max_wheel_speed)
         left = min(max(left, -r.max_wheel_speed), r.max_wheel_speed)
-        v = r.wheel_radius * (right + left) / 2
-        omega = r.wheel_radius * (right - left) / r.wheel_base
         if alive:
-            x, y, theta = (
-                x + v * math.cos(theta) * m.dt,
-                y + v * math.sin(theta) * m.dt,
-                theta + omega * m.dt,
-            )
+            for k in range(substeps):
+                if k > 0 and touching(x, y):
+                    break  # stopped against the wall; the next step records the collision
+                (end_r, mean_r), (end_l, mean_l) = lag(wheels[0], right), lag(wheels[1], left)
+                wheels = [end_r, end_l]
+                v = r.wheel_radius * (mean_r + mean_l) / 2
+                omega = r.wheel_radius * (mean_r - mean_l) / r.wheel_base
+                x, y, theta = move(x, y, theta, v, omega)
             cost += step_cost(error, t * m.dt)
             objective += step_cost(error, t * m.dt)
             true_sq += (wall_distance - c.setpoint) ** 2

@@ -19,7 +19,7 @@ SMOOTH = wfjax.TuneConfig(
 @pytest.mark.parametrize("gains", [(0.2, 0.02, 0.3), (0.1, 0.0, 0.2), (0.15, 0.01, 0.25)])
 def test_gradient_matches_central_finite_differences(gains):
     g = np.asarray(gains)
-    h = 1e-5
+    h = 1e-6  # float64: small enough that the curvature in Ki (the integral's) stays below 1e-5
     fd = [
         (wfjax.evaluate(g + h * e, SMOOTH)[0] - wfjax.evaluate(g - h * e, SMOOTH)[0]) / (2 * h)
         for e in np.eye(3)

@@ -55,14 +55,90 @@ def test_simulated_straight_line_and_circle():
     np.testing.assert_allclose(tr.x, 20.0 * tr.t, atol=1e-9)
     np.testing.assert_allclose(tr.y, 20.0)
     np.testing.assert_allclose(tr.theta, 0.0)
-    # Far from every wall every ray misses, e = max_range - setpoint is constant, and
-    # Kp alone gives a constant turn rate: a circle of radius v / omega (closed form above).
-    far = wfjax.CourseConfig(preset="custom", polyline=((5000.0, 0.0), (5000.0, 10.0)), start=(0.0, 0.0, 0.0))
-    cfg = wfjax.TuneConfig(course=far, simulation=wfjax.SimulationConfig(steps=300, precision="float64"))
-    kp = 0.01  # u = 0.01 * (100 - 20) = 0.8 -> omega = -0.8 rad/s (a right turn)
-    tr = wfjax.simulate((kp, 0.0, 0.0), cfg)
+
+
+FAR = wfjax.CourseConfig(preset="custom", polyline=((5000.0, 0.0), (5000.0, 10.0)), start=(0.0, 0.0, 0.0))
+KP = 0.01  # far from every wall every ray misses: u = 0.01 * (100 - 20) = 0.8 -> omega = -0.8 rad/s
+
+
+def far_run(integrator, motor_tau):
+    cfg = wfjax.TuneConfig(
+        course=FAR,
+        robot=wfjax.RobotConfig(motor_tau=motor_tau),
+        simulation=wfjax.SimulationConfig(steps=300, precision="float64", integrator=integrator),
+    )
+    return wfjax.simulate((KP, 0.0, 0.0), cfg)
+
+
+def test_exact_arcs_with_ideal_wheels_lie_on_the_true_circle():
+    # A constant turn rate: the exact model's poses lie on the circle of radius v / omega = 25 cm
+    # centred at (0, -25), whatever the step.
+    tr = far_run("exact", 0.0)
     np.testing.assert_allclose(tr.omega, -0.8)
     np.testing.assert_allclose(np.diff(tr.theta), -0.8 * 0.05, atol=1e-12)
+    np.testing.assert_allclose(np.hypot(tr.x, tr.y + 25.0), 25.0, rtol=1e-9)
+
+
+def test_euler_steps_lie_on_the_inscribed_polygon_circle():
+    # The first round's model: the regular polygon's circle of the Euler test above.
+    tr = far_run("euler", 0.0)
     radius = 20.0 * 0.05 / (2 * math.sin(0.8 * 0.05 / 2))
     centre = np.array([20.0 * 0.05 / 2, -20.0 * 0.05 / 2 / math.tan(0.8 * 0.05 / 2)])
     np.testing.assert_allclose(np.hypot(tr.x - centre[0], tr.y - centre[1]), radius, rtol=1e-9)
+
+
+def test_motor_lag_turn_rate_closed_form():
+    # Wheels start straight (omega 0) and lag the held command -0.8 rad/s with tau = 0.2 s: the
+    # mean turn rate over control period k is -0.8 (1 - tau / dt (1 - d) d^k), d = exp(-dt / tau).
+    tau, dt = 0.2, 0.05
+    tr = far_run("exact", tau)
+    d = math.exp(-dt / tau)
+    k = np.arange(len(tr.omega))
+    np.testing.assert_allclose(tr.omega, -0.8 * (1 - tau / dt * (1 - d) * d**k), rtol=1e-9, atol=1e-12)
+    # and the heading is its integral
+    np.testing.assert_allclose(np.diff(tr.theta), tr.omega[:-1] * dt, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("omega", [0.0, 1e-9, 1e-4, 0.3, -2.0, 12.0])
+def test_arc_step_matches_a_fine_euler_reference(omega):
+    # One exact step against 200,000 forward-Euler steps of the same motion (float64).
+    v, dt, theta = 20.0, 0.5, 0.7
+    with jax.enable_x64(True):
+        got = _robot.arc_step(1.0, 2.0, theta, math.cos(theta), math.sin(theta), v, omega, dt)
+    x, y, th = 1.0, 2.0, theta
+    n = 200_000
+    h = dt / n
+    for _ in range(0, n, 1000):  # vectorised in blocks of 1000 sub-steps
+        ths = th + omega * h * np.arange(1000)
+        x += float(np.sum(v * np.cos(ths) * h))
+        y += float(np.sum(v * np.sin(ths) * h))
+        th += omega * h * 1000
+    np.testing.assert_allclose([float(g) for g in got], [x, y, th], rtol=0, atol=2e-4)
+
+
+def test_arc_step_is_smooth_and_finite_as_omega_goes_to_zero():
+    with jax.enable_x64(True):
+
+        def end_x(omega):
+            return _robot.arc_step(0.0, 0.0, 0.0, 1.0, 0.0, 20.0, omega, 0.05)[1]
+
+        grads = [float(jax.grad(end_x)(w)) for w in (0.0, 1e-12, 1e-6)]
+        # y = v dt sin(w dt / 2) sinc... -> dy/dw at 0 is v dt^2 / 2
+        np.testing.assert_allclose(grads, 20.0 * 0.05**2 / 2, rtol=1e-6)
+        for w in (0.0, 1e-30, 1e-8):
+            assert all(np.isfinite(float(c)) for c in _robot.arc_step(0.0, 0.0, 0.0, 1.0, 0.0, 20.0, w, 0.05))
+
+
+def test_wheel_lag_matches_the_ode_integrated_finely():
+    tau, dt = 0.05, 0.03
+    decay, mean_factor = _robot.lag_coefficients(tau, dt)
+    end, mean = _robot.wheel_lag(2.0, 10.0, decay, mean_factor)
+    n = 100_000  # the ODE d w / dt = (10 - w) / tau by 1e5 forward-Euler steps
+    h = dt / n
+    w, total = 2.0, 0.0
+    for _ in range(n):
+        total += w * h
+        w += h * (10.0 - w) / tau
+    assert float(end) == pytest.approx(w, rel=1e-4)
+    assert float(mean) == pytest.approx(total / dt, rel=1e-4)
+    assert _robot.lag_coefficients(0.0, dt) == (0.0, 0.0)  # ideal wheels follow at once

@@ -1,26 +1,31 @@
 """Results pinned before refactors: the paper's default run must stay bit-identical.
 
 The numbers were produced by main at commit 085c72c (before the objective-layer refactor) on
-one CPU device with JAX 0.10.2; a change that moves them changes what users get for the same
-config and seed and must say so.
+one CPU device with JAX 0.10.2, with the first round's model (forward Euler, ideal wheels); a
+change that moves them changes what users get for the same config and seed and must say so.
 """
 
 import dataclasses
 
 import wfjax
 
-# Forward-Euler model: the pinned numbers belong to the model the first round shipped.
+# The first round's model: forward Euler, ideal wheels. The pinned numbers belong to it.
+EULER = wfjax.TuneConfig(
+    robot=wfjax.RobotConfig(motor_tau=0.0), simulation=wfjax.SimulationConfig(integrator="euler")
+)
 PINNED = {
     "aca": ((0.920769989490509, 0.08600999414920807, 0.6758900284767151), 2.1745498180389404),
 }
 SHORT_PINNED = {  # 30 generations, chunk 10
     "ga": ((0.9995400309562683, 0.05662999674677849, 0.6469500064849854), 1.8975619077682495),
-    "acor": ((0.9981477856636047, 0.11414743214845657, 0.6480004787445068), 1.9871625900268555),
+    # Re-pinned after the watertight-ray fix (a ray through a shared vertex used to miss both
+    # walls); it moved this chaotic 30-generation ACOR run, not the ACA or GA runs.
+    "acor": ((0.9968903064727783, 0.12169201672077179, 0.6480802893638611), 1.9741219282150269),
 }
 
 
 def test_paper_default_run_is_pinned():
-    result = wfjax.tune(wfjax.TuneConfig())
+    result = wfjax.tune(EULER)
     gains, fitness = PINNED["aca"]
     assert result.gains == gains
     assert result.fitness == fitness
@@ -28,7 +33,7 @@ def test_paper_default_run_is_pinned():
 
 def test_short_runs_of_other_optimisers_are_pinned():
     for name, (gains, fitness) in SHORT_PINNED.items():
-        cfg = dataclasses.replace(wfjax.TuneConfig(), optimizer=name, generations=30, chunk=10)
+        cfg = dataclasses.replace(EULER, optimizer=name, generations=30, chunk=10)
         result = wfjax.tune(cfg)
         assert result.gains == gains, name
         assert result.fitness == fitness, name

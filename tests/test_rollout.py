@@ -69,6 +69,26 @@ def test_rollout_matches_numpy_reference(preset, gains, objective):
         assert got[key] == want[key], key
 
 
+@pytest.mark.parametrize(
+    "integrator,motor_tau,dt,gains",
+    [
+        ("euler", 0.0, 0.05, GOOD_GAINS),  # the first round's model
+        ("exact", 0.0, 0.05, (0.5, 0.05, 0.4)),  # ideal wheels, exact arcs
+        ("exact", 0.2, 0.1, (0.3, 0.02, 0.5)),  # a slow motor
+        ("exact", 0.05, 0.6, (0.3, 0.0, 0.3)),  # 0.6 s period: 4 plant sub-steps, a crash
+    ],
+)
+def test_models_match_numpy_reference(integrator, motor_tau, dt, gains):
+    cfg = dataclasses.replace(DEFAULT, robot=wfjax.RobotConfig(motor_tau=motor_tau))
+    cfg = with_sim(cfg, integrator=integrator, dt=dt, precision="float64", steps=int(20 / dt))
+    want = reference.rollout(gains, cfg)
+    got = wfjax.simulate(gains, cfg).summary
+    for key in ("fitness", "objective", "true_mse", "progress"):
+        assert got[key] == pytest.approx(want[key], rel=1e-6, abs=1e-6), key
+    for key in ("crashed", "crash_step", "lost_steps"):
+        assert got[key] == want[key], key
+
+
 def test_reference_cases_exercise_the_penalties():
     cfg = with_sim(precision="float64", steps=400)
     crash = reference.rollout((0.0, 0.0, 0.0), cfg)
@@ -87,10 +107,10 @@ def test_batch_equals_singles_bit_identical_and_no_recompile():
     np.testing.assert_array_equal(batch, singles)
     np.testing.assert_array_equal(batch[:3], np.asarray(wfjax.evaluate(gains[:3], DEFAULT)))
     np.testing.assert_array_equal(batch, np.asarray(wfjax.evaluate(gains, DEFAULT)))
-    compiled = objective.compiled_summaries._cache_size()
+    compiled = objective.fitness._cache_size()
     wfjax.evaluate(gains * 0.5, DEFAULT)
     wfjax.evaluate(gains + 0.1, dataclasses.replace(DEFAULT, seed=3))
-    assert objective.compiled_summaries._cache_size() == compiled
+    assert objective.fitness._cache_size() == compiled
 
 
 def test_no_retrace_for_new_values_of_the_traced_parameters():
@@ -205,3 +225,28 @@ def test_gain_shape_is_checked():
         wfjax.evaluate(np.zeros((2, 2)), DEFAULT)
     with pytest.raises(ValueError, match="simulate takes one gain set"):
         wfjax.simulate(np.zeros((2, 3)), DEFAULT)
+
+
+@pytest.mark.parametrize("integrator", ["exact", "euler"])
+@pytest.mark.parametrize("dt,speed", [(2.0, 20.0), (0.5, 52.5), (2.0, 52.5)])
+def test_no_tunnelling_through_walls_at_any_step(integrator, dt, speed):
+    # Zero gains drive straight at the rectangle's far wall; with 2 s periods a step moves up
+    # to 105 cm, far more than the room's 20 cm of clearance: the robot must still stop at the
+    # wall and report the collision, never be found outside the room.
+    cfg = dataclasses.replace(
+        DEFAULT,
+        course=wfjax.CourseConfig(preset="rectangle", start=(100.0, 75.0, 0.3)),
+        robot=wfjax.RobotConfig(speed=speed),
+        simulation=wfjax.SimulationConfig(dt=dt, steps=40, integrator=integrator, precision="float64"),
+    )
+    assert wfjax.sim.sim_params(cfg)[1].substeps >= math.ceil(speed * dt / 3.0)
+    tr = wfjax.simulate((0.0, 0.0, 0.0), cfg)
+    assert tr.summary["crashed"]
+    room = cfg.geometry.walls[:, 0, :]
+    inside = [
+        wfjax.sim.course.point_in_polygon(np.array([x, y]), room) for x, y in zip(tr.x, tr.y, strict=True)
+    ]
+    assert all(inside)
+    # it stopped within one sub-step of touching: at most half a body radius deeper
+    assert tr.wall_distance.min() >= cfg.robot.body_radius - 0.5 * cfg.robot.body_radius - 1e-9
+    assert tr.wall_distance.min() <= cfg.robot.body_radius

@@ -112,3 +112,51 @@ def test_wall_distances_match_numpy(x, y):
     np.testing.assert_allclose(
         np.asarray(dist), point_segment_distance(np.array([[x, y]]), walls)[0], atol=1e-9
     )
+
+
+def _cast_in(dtype, x, y, phi, walls, max_range):
+    walls = np.asarray(walls, dtype=np.float64)
+    with jax.enable_x64(dtype == np.float64):
+        return np.asarray(
+            jax.jit(_sensor.cast_ray_directions)(
+                jnp.asarray(x, dtype),
+                jnp.asarray(y, dtype),
+                jnp.cos(jnp.asarray(phi, dtype)),
+                jnp.sin(jnp.asarray(phi, dtype)),
+                jnp.asarray(walls[:, 0], dtype),
+                jnp.asarray(walls[:, 1] - walls[:, 0], dtype),
+                jnp.asarray(max_range, dtype),
+            )
+        )
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("preset", ["straight", "rectangle", "l_room", "corridor"])
+def test_rays_through_every_vertex_are_never_misses(preset, dtype):
+    # Sweep rays across each vertex of the preset in steps of 1e-7 rad, from the start pose and
+    # from a point inside: where the two walls that share a vertex lie on both sides of the ray,
+    # every ray of the sweep hits, at the vertex's distance; at a free end point or a silhouette
+    # corner (both walls on one side) the ray aimed at the vertex hits.
+    geo = preset_geometry(preset, 20.0)
+    walls = geo.walls
+    vertices, degree = np.unique(walls.reshape(-1, 2), axis=0, return_counts=True)
+    sweep = np.arange(-20, 21) * 1e-7
+    for origin in (geo.start[:2], geo.start[:2] + np.array([15.0, 7.0])):
+        for vertex, shared in zip(vertices, degree >= 2, strict=True):
+            offset = vertex - origin
+            ends = [
+                w[1] if np.array_equal(w[0], vertex) else w[0] for w in walls if (w == vertex).all(1).any()
+            ]
+            sides = {np.sign(offset[0] * (end - vertex)[1] - offset[1] * (end - vertex)[0]) for end in ends}
+            steps = sweep if shared and sides == {-1.0, 1.0} else np.zeros(1)
+            distance = float(np.hypot(*offset))
+            if distance < 1.0 or distance > 500.0:
+                continue
+            # Visible: nothing else stands between the origin and the vertex.
+            seen = ray_range(*origin, math.atan2(offset[1], offset[0]), walls, 1e9)
+            if seen < distance - 1e-6:
+                continue
+            phi = math.atan2(offset[1], offset[0]) + steps
+            got = _cast_in(dtype, origin[0], origin[1], phi, walls, 1e9)
+            assert np.all(got < 1e9), f"{preset} vertex {vertex} from {origin}: a ray missed"
+            np.testing.assert_allclose(got, distance, rtol=1e-4)

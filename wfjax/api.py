@@ -15,7 +15,7 @@ import chex
 import jax
 import numpy as np
 
-from wfjax import driver, objective, optimizers
+from wfjax import diagnostics, driver, objective, optimizers
 from wfjax.config import TuneConfig
 from wfjax.driver import Progress
 from wfjax.optimizers.base import sanitize
@@ -30,7 +30,8 @@ class Trajectory(NamedTuple):
         x, y: (T,) position, cm. theta: (T,) heading, rad.
         ranges: (T, num_rays) ranges read at pose t, cm.
         error: (T,) sensed wall distance - setpoint, cm.
-        omega: (T,) applied angular velocity, rad/s.
+        omega: (T,) applied angular velocity (mean over the control period), rad/s.
+        omega_command: (T,) the controller's command, clamped to +-output_limit, rad/s.
         wall_distance: (T,) true distance from the robot centre to the nearest wall, cm.
         crashed: (T,) whether the body has touched a wall at or before t.
         progress: (T,) distance travelled along the followed wall, cm.
@@ -45,6 +46,7 @@ class Trajectory(NamedTuple):
     ranges: np.ndarray
     error: np.ndarray
     omega: np.ndarray
+    omega_command: np.ndarray
     wall_distance: np.ndarray
     crashed: np.ndarray
     progress: np.ndarray
@@ -268,17 +270,17 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
     """
     configs = _check_many(configs)
     cfg = configs[0]
-    best_gains = np.zeros((len(configs), 3), np.float32)
+    shapes = np.zeros((len(configs), 3), np.float32)
     with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
-        # Compile the final summary's program on the other core while the run compiles and runs;
+        # Compile the final scoring programs on the other core while the run compiles and runs;
         # its result (or its exception) is collected below.
-        warm_up = pool.submit(_final_scores, best_gains, cfg)
+        warm_up = pool.submit(_final_scores, shapes, cfg)
         with objective.precision_scope(cfg):
             obj, args = objective.from_config(cfg)
             carry, histories, timing = driver.run(configs, obj, args, progress)
         warm_up.result()
     best_gains = np.asarray(carry.best_gains)
-    summaries, fitness = _final_scores(best_gains, cfg)
+    summaries, fitness, draws, trajectories = _final_scores(best_gains, cfg)
     results = []
     for s, config in enumerate(configs):
         summary = {k: np.asarray(v)[s].item() for k, v in summaries._asdict().items()}
@@ -286,16 +288,25 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
             summary["nominal_fitness"] = summary["fitness"]
             summary["fitness"] = float(fitness[s])
         gains = tuple(float(g) for g in best_gains[s])
+        checks = diagnostics.diagnose(gains, summary["fitness"], draws[s], trajectories[s], config)
         results.append(
-            TuneResult(gains, summary["fitness"], histories[s], timing, config, summary, versions())
+            TuneResult(gains, summary["fitness"], histories[s], timing, config, summary, versions(), checks)
         )
     return results
 
 
 def _final_scores(gains, cfg):
-    """(nominal Summary, objective fitness) of the final gains."""
-    summaries = summarize(gains, cfg)
-    return summaries, (evaluate(gains, cfg) if cfg.robust.samples else summaries.fitness)
+    """Of the final (S, 3) gains: the nominal Summary, the objective's fitness, the fitness of
+    each one's perturbed draws (S, DRAWS) (one call with the gains themselves) and the nominal
+    Trajectories."""
+    draws = diagnostics.perturbed_gains(gains).reshape(-1, 3)
+    batch = np.concatenate([gains, draws])
+    summaries = summarize(batch, cfg)
+    fitness = evaluate(batch, cfg) if cfg.robust.samples else summaries.fitness
+    n = gains.shape[0]
+    summaries = jax.tree_util.tree_map(lambda a: a[:n], summaries)
+    trajectories = [simulate(g, cfg) for g in gains]
+    return summaries, fitness[:n], fitness[n:].reshape(n, -1), trajectories
 
 
 def tune(cfg: TuneConfig | None = None, progress: Progress | None = None) -> TuneResult:

@@ -93,7 +93,21 @@ def _tune_one(cfg):
     )
     print(f"fitness {result.fitness:.4f} ({objective_label(cfg)}); {describe_run(result.summary, cfg)}")
     print(f"compile {t.compile_s:.2f} s, run {t.run_s:.2f} s ({t.ms_per_generation:.2f} ms per generation)")
+    print(describe_diagnostics(result.diagnostics))
+    for warning in result.diagnostics.get("warnings", []):
+        print(f"warning: {warning}")
     return result
+
+
+def describe_diagnostics(d: dict) -> str:
+    """One line: clamp fraction, heading RMS on the straights and the perturbation spread."""
+    if not d:
+        return "no diagnostics"
+    return (
+        f"on the straights: turn command on its clamp {100 * d['clamp_fraction']:.1f}% of steps, "
+        f"heading RMS {d['heading_rms_deg']:.1f} deg; gains moved by 1e-3: fitness "
+        f"{100 * d['perturbation']:+.1f}% (median), |change| p90 {100 * d['perturbation_p90']:.1f}%"
+    )
 
 
 def _plot_results(results, labels, out: Path, cfg):

@@ -65,6 +65,9 @@ class TuneResult:
         summary: scalar results of the best run (objective, true_mse, crashed, progress, ...);
             empty for ``minimize``.
         versions: package versions that produced it.
+        diagnostics: checks of the result (``wfjax.diagnostics``): gains on a bound, clamp
+            fraction and heading RMS on the straights, perturbation spread, and ``warnings``;
+            empty for ``minimize``.
     """
 
     gains: tuple
@@ -74,6 +77,7 @@ class TuneResult:
     config: TuneConfig
     summary: dict
     versions: dict
+    diagnostics: dict = dataclasses.field(default_factory=dict)
 
     @property
     def seed(self) -> int:
@@ -93,6 +97,7 @@ class TuneResult:
             "config": self.config.to_dict(),
             "summary": self.summary,
             "versions": self.versions,
+            "diagnostics": self.diagnostics,
         }
 
     def to_json(self, path) -> None:
@@ -112,6 +117,7 @@ class TuneResult:
             config=TuneConfig.from_dict(data["config"]),
             summary=dict(data["summary"]),
             versions=dict(data["versions"]),
+            diagnostics=dict(data.get("diagnostics", {})),  # absent in results of the first round
         )
 
     @classmethod

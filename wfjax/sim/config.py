@@ -15,6 +15,7 @@ from wfjax.sim import course as _course
 
 OBJECTIVES = ("mse", "rmse", "iae", "itae")
 PRECISIONS = ("float32", "float64")
+INTEGRATORS = ("exact", "euler")
 
 
 @dataclass(frozen=True)
@@ -89,13 +90,17 @@ class CourseConfig:
 class RobotConfig:
     """The paper's differential-drive robot: ``wheel_base`` L = 10 cm, ``wheel_radius``
     R = 3.5 cm; ``body_radius`` (cm) for collisions; constant forward ``speed`` (cm/s);
-    each wheel's angular speed is limited to ``max_wheel_speed`` (rad/s)."""
+    each wheel's angular speed is limited to ``max_wheel_speed`` (rad/s) and follows its
+    command with a first-order lag of time constant ``motor_tau`` (s; 0 = ideal wheels).
+    The default 0.05 s is the speed response of a small geared DC motor under its driver's
+    speed loop (tens of ms)."""
 
     wheel_base: float = 10.0
     wheel_radius: float = 3.5
     body_radius: float = 6.0
     speed: float = 20.0
     max_wheel_speed: float = 15.0
+    motor_tau: float = 0.05
 
     def __post_init__(self):
         number("robot.wheel_base", self.wheel_base, 0.0, low_open=True)
@@ -103,6 +108,7 @@ class RobotConfig:
         number("robot.body_radius", self.body_radius, 0.0, low_open=True)
         number("robot.speed", self.speed, 0.0, low_open=True)
         number("robot.max_wheel_speed", self.max_wheel_speed, 0.0, low_open=True)
+        number("robot.motor_tau", self.motor_tau, 0.0, 10.0)
         if self.speed / self.wheel_radius > self.max_wheel_speed:
             fail(
                 "robot.max_wheel_speed",
@@ -172,7 +178,14 @@ class SimulationConfig:
     paper's eq. 18); penalties, in units of the objective's worst per-step cost:
     ``crash_weight`` per step left after a collision, ``stall_weight`` times the
     shortfall of progress below ``min_progress`` x speed x duration. ``precision`` is
-    ``float32`` (default, about 1.4x faster on CPU) or ``float64``."""
+    ``float32`` (default, about 1.4x faster on CPU) or ``float64``.
+
+    The controller runs every ``dt`` (the control period); between ticks its command is held
+    and the plant is integrated over ``substeps`` sub-steps (at least; more are added so that
+    no sub-step moves the robot farther than half its body radius, which keeps it from
+    passing through a wall at any ``dt``). ``integrator = "exact"`` (default) advances each
+    sub-step along the unicycle's exact arc; ``"euler"`` is the first round's forward-Euler
+    step (the paper's eq. 2 as printed), kept to reproduce and compare its numbers."""
 
     dt: float = 0.05
     steps: int = 800
@@ -181,6 +194,8 @@ class SimulationConfig:
     stall_weight: float = 1.0
     min_progress: float = 0.5
     precision: str = "float32"
+    integrator: str = "exact"
+    substeps: int = 1
 
     def __post_init__(self):
         number("simulation.dt", self.dt, 0.0, 10.0, low_open=True)
@@ -190,6 +205,8 @@ class SimulationConfig:
         number("simulation.stall_weight", self.stall_weight, 0.0)
         number("simulation.min_progress", self.min_progress, 0.0, 1.0)
         choice("simulation.precision", self.precision, PRECISIONS)
+        choice("simulation.integrator", self.integrator, INTEGRATORS)
+        integer("simulation.substeps", self.substeps, 1, 1000)
 
     @property
     def duration(self) -> float:

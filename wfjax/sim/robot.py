@@ -8,6 +8,8 @@ w = (wr - wl) / 2RL). wfjax uses the standard relations instead:
 
 from __future__ import annotations
 
+import math
+
 import jax.numpy as jnp
 
 
@@ -53,3 +55,46 @@ def euler_step_cs(x, y, theta, cos_theta, sin_theta, speed, omega, dt):
         y + speed * sin_theta * dt,
         theta + omega * dt,
     )
+
+
+def arc_step(x, y, theta, cos_theta, sin_theta, speed, omega, dt):
+    """Exact pose update of a unicycle holding ``speed`` (cm/s) and ``omega`` (rad/s) for ``dt`` s.
+
+    The robot moves along a circular arc (a straight line when omega = 0): its chord has
+    length ``speed dt sin(h) / h`` at the mid-heading ``theta + h``, h = omega dt / 2. The
+    heading's cosine and sine are passed in (the sensor already needs them); the ratio
+    sin(h) / h uses its series below |h| = 1e-3, so it is exact, finite and differentiable
+    as omega -> 0.
+    """
+    half = 0.5 * omega * dt
+    cos_half, sin_half = jnp.cos(half), jnp.sin(half)
+    small = jnp.abs(half) < 1e-3
+    safe = jnp.where(small, 1.0, half)
+    sinc = jnp.where(small, 1.0 - half * half / 6.0, sin_half / safe)
+    chord = speed * dt * sinc
+    cos_mid = cos_theta * cos_half - sin_theta * sin_half
+    sin_mid = sin_theta * cos_half + cos_theta * sin_half
+    return x + chord * cos_mid, y + chord * sin_mid, theta + omega * dt
+
+
+def lag_coefficients(motor_tau: float, dt: float) -> tuple[float, float]:
+    """(decay, mean_factor) of a first-order lag of time constant ``motor_tau`` over ``dt`` s
+    (host-side float64): ``exp(-dt / tau)`` and ``tau (1 - exp(-dt / tau)) / dt``; (0, 0) for
+    ``motor_tau`` = 0. Computed once per configuration, never per candidate, so the
+    transcendental is the same for every batch size."""
+    if motor_tau <= 0:
+        return 0.0, 0.0
+    decay = math.exp(-dt / motor_tau)
+    return decay, motor_tau * (1.0 - decay) / dt
+
+
+def wheel_lag(actual, command, decay, mean_factor):
+    """First-order lag of a wheel's speed towards a held command, integrated exactly:
+    ``d actual / dt = (command - actual) / motor_tau`` over one sub-step, with the
+    coefficients of ``lag_coefficients``.
+
+    Returns:
+        (speed at the end of the sub-step, mean speed over it), rad/s.
+    """
+    gap = actual - command
+    return command + gap * decay, command + gap * mean_factor

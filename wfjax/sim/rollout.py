@@ -21,6 +21,7 @@ Invalid gains (NaN, inf) score the worst fitness; no NaN leaves.
 from __future__ import annotations
 
 import functools
+import math
 from typing import NamedTuple
 
 import jax
@@ -61,6 +62,8 @@ class SimParams(NamedTuple):
     wheel_base: jax.Array
     wheel_radius: jax.Array
     max_wheel_speed: jax.Array
+    wheel_decay: jax.Array
+    wheel_mean: jax.Array
     body_radius: jax.Array
     setpoint: jax.Array
     output_limit: jax.Array
@@ -78,6 +81,9 @@ class RolloutStatic(NamedTuple):
     steps: int
     objective: str
     noisy: bool
+    integrator: str = "exact"
+    substeps: int = 1
+    lag: bool = False  # robot.motor_tau > 0: the wheels' speeds are state
 
 
 class Summary(NamedTuple):
@@ -109,6 +115,7 @@ class Trace(NamedTuple):
     ranges: jax.Array
     error: jax.Array
     omega: jax.Array
+    omega_command: jax.Array
     wall_distance: jax.Array
     crashed: jax.Array
     progress: jax.Array
@@ -118,6 +125,9 @@ class _Carry(NamedTuple):
     x: jax.Array
     y: jax.Array
     theta: jax.Array
+    # (right, left) () wheel speeds, rad/s (None: ideal wheels). Two scalars, not a (2,) array:
+    # a stacked (N, 2) carry made a batch's results depend on its size in the last bit.
+    wheels: tuple | None
     pid: _controller.PIDState
     alive: jax.Array
     arc: jax.Array
@@ -168,6 +178,8 @@ def _sim_params(course, robot, sensor, controller, simulation, dtype):
     geo = course.geometry(controller.setpoint)
     w = wall_arrays(geo)
     r, s, c, m = robot, sensor, controller, simulation
+    substeps = plant_substeps(r, m)
+    lag = _robot.lag_coefficients(r.motor_tau, m.dt / substeps)
 
     def arr(v):
         return jnp.asarray(v, dtype=dtype)
@@ -188,6 +200,8 @@ def _sim_params(course, robot, sensor, controller, simulation, dtype):
         wheel_base=arr(r.wheel_base),
         wheel_radius=arr(r.wheel_radius),
         max_wheel_speed=arr(r.max_wheel_speed),
+        wheel_decay=arr(lag[0]),
+        wheel_mean=arr(lag[1]),
         body_radius=arr(r.body_radius),
         setpoint=arr(c.setpoint),
         output_limit=arr(c.output_limit),
@@ -198,7 +212,16 @@ def _sim_params(course, robot, sensor, controller, simulation, dtype):
         stall_weight=arr(m.stall_weight),
         min_progress=arr(m.min_progress),
     )
-    return params, RolloutStatic(m.steps, m.objective, s.noise_std > 0)
+    static = RolloutStatic(m.steps, m.objective, s.noise_std > 0, m.integrator, substeps, r.motor_tau > 0)
+    return params, static
+
+
+def plant_substeps(robot, simulation) -> int:
+    """Plant sub-steps per control period: at least ``simulation.substeps``, and enough that
+    none moves the robot farther than half its body radius (so no wall is passed through:
+    a segment crossed in a sub-step of length l leaves an end point within l / 2 of it)."""
+    travel = robot.speed * simulation.dt
+    return max(simulation.substeps, math.ceil(travel / (0.5 * robot.body_radius) - 1e-9))
 
 
 def _step_cost(objective, error, time):
@@ -227,6 +250,57 @@ def _unwrap(delta, loop_length):
     safe = jnp.where(loop_length > 0, loop_length, 1.0)
     wrapped = delta - safe * jnp.round(delta / safe)
     return jnp.where(loop_length > 0, wrapped, delta)
+
+
+def _plant(x, y, theta, cos_theta, sin_theta, wheels, command, alive, p: SimParams, static: RolloutStatic):
+    """The plant over one control period with the ``command`` held (zero-order hold): wheel
+    speeds (right, left) with ``static.lag``, else the (speed, omega) of ideal wheels.
+
+    ``static.substeps`` sub-steps of ``dt / substeps``: each wheel's speed lags its command
+    (exactly, ``robot.wheel_lag``), and the pose moves with the sub-step's mean body velocity,
+    along the exact arc or by a forward-Euler step. A sub-step whose end pose touches a wall
+    stops the robot there (the next control step records the collision), so no wall is
+    passed through. A robot that is not ``alive`` does not move.
+
+    Returns:
+        (x, y, theta, wheels (right, left), mean angular velocity over the period rad/s).
+    """
+    h = p.dt / static.substeps
+    advance = _robot.arc_step if static.integrator == "exact" else _robot.euler_step_cs
+
+    def substep(state, first: bool):
+        x, y, theta, cos_t, sin_t, wheels, moving = state
+        if not first:
+            cos_t, sin_t = jnp.cos(theta), jnp.sin(theta)
+        if static.lag:
+            right, mean_right = _robot.wheel_lag(wheels[0], command[0], p.wheel_decay, p.wheel_mean)
+            left, mean_left = _robot.wheel_lag(wheels[1], command[1], p.wheel_decay, p.wheel_mean)
+            speed, omega = _robot.body_velocity(mean_right, mean_left, p.wheel_base, p.wheel_radius)
+            wheels = (jnp.where(moving, right, wheels[0]), jnp.where(moving, left, wheels[1]))
+        else:
+            speed, omega = command
+        speed = jnp.where(moving, speed, 0.0)
+        omega = jnp.where(moving, omega, 0.0)
+        x, y, theta = advance(x, y, theta, cos_t, sin_t, speed, omega, h)
+        return (x, y, theta, cos_t, sin_t, wheels, moving), omega
+
+    state = (x, y, theta, cos_theta, sin_theta, wheels, alive)
+    state, omega = substep(state, True)
+    if static.substeps == 1:
+        x, y, theta, _, _, wheels, _ = state
+        return x, y, theta, wheels, omega
+
+    def later(state, _):
+        distance_sq, _ = _sensor.wall_distances_squared(
+            state[0], state[1], p.wall_start, p.wall_vec, p.wall_inv_len2
+        )
+        clear = jnp.min(distance_sq) > p.body_radius * p.body_radius
+        state = (*state[:6], state[6] & clear)
+        return substep(state, False)
+
+    state, omegas = jax.lax.scan(later, state, None, length=static.substeps - 1)
+    x, y, theta, _, _, wheels, _ = state
+    return x, y, theta, wheels, (omega + jnp.sum(omegas)) / static.substeps
 
 
 def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool = False):
@@ -263,10 +337,12 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
     dist0, along0 = _sensor.wall_distances_squared(x0, y0, p.wall_start, p.wall_vec, p.wall_inv_len2)
     error0 = jnp.min(sense(x0, y0, jnp.cos(theta0), jnp.sin(theta0), 0)) - p.setpoint
     zero = jnp.zeros((), dtype)
+    cruise = p.speed / p.wheel_radius  # the robot starts driving straight at its speed
     carry0 = _Carry(
         x0,
         y0,
         theta0,
+        (cruise, cruise) if static.lag else None,
         _controller.pid_init(error0),
         jnp.array(True),
         _arc_position(dist0, along0, p),
@@ -293,11 +369,16 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
             carry.pid, error, gains, p.dt, p.integral_limit, p.output_limit, p.derivative_filter
         )
         # Wall on the right: too far (error > 0) means turn right (negative omega).
-        speed, omega = _robot.saturate(p.speed, -u, p.wheel_base, p.wheel_radius, p.max_wheel_speed)
-        speed = jnp.where(alive, speed, 0.0)
-        omega = jnp.where(alive, omega, 0.0)
-        x, y, theta = _robot.euler_step_cs(
-            carry.x, carry.y, carry.theta, cos_heading, sin_heading, speed, omega, p.dt
+        if static.lag:
+            right, left = _robot.wheel_speeds(p.speed, -u, p.wheel_base, p.wheel_radius)
+            command = (
+                jnp.clip(right, -p.max_wheel_speed, p.max_wheel_speed),
+                jnp.clip(left, -p.max_wheel_speed, p.max_wheel_speed),
+            )
+        else:  # ideal wheels: the body velocity the clamped wheels give
+            command = _robot.saturate(p.speed, -u, p.wheel_base, p.wheel_radius, p.max_wheel_speed)
+        x, y, theta, wheels, omega = _plant(
+            carry.x, carry.y, carry.theta, cos_heading, sin_heading, carry.wheels, command, alive, p, static
         )
         time = t.astype(dtype) * p.dt
         step_cost = _step_cost(static.objective, error, time)
@@ -307,6 +388,7 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
             x,
             y,
             theta,
+            wheels,
             pid,
             alive,
             arc,
@@ -320,7 +402,7 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
         if not record:
             return new, None
         return new, Trace(
-            carry.x, carry.y, carry.theta, ranges, error, omega, wall_distance, ~alive, progress
+            carry.x, carry.y, carry.theta, ranges, error, omega, -u, wall_distance, ~alive, progress
         )
 
     final, trace = jax.lax.scan(step, carry0, jnp.arange(static.steps))

@@ -29,7 +29,8 @@ def cast_rays(x, y, theta, ray_angles, wall_start, wall_vec, max_range):
 
     Returns:
         (num_rays,) ranges in [0, max_range], cm. A ray parallel to a wall
-        (including one lying along it) does not hit that wall.
+        (including one lying along it) does not hit that wall; a ray through a wall's end
+        point (or the vertex between two walls) always hits.
     """
     phi = theta + ray_angles
     return cast_ray_directions(x, y, jnp.cos(phi), jnp.sin(phi), wall_start, wall_vec, max_range)
@@ -46,7 +47,11 @@ def cast_ray_directions(x, y, dir_x, dir_y, wall_start, wall_vec, max_range):
     inverse = 1.0 / jnp.where(parallel, 1.0, denom)
     t = cross2(wx, wy, sx, sy) * inverse  # distance along the ray
     u = cross2(wx, wy, dx, dy) * inverse  # position along the wall, 0..1
-    hit = (~parallel) & (t >= 0.0) & (u >= 0.0) & (u <= 1.0)
+    # Watertight: u is rounded, so a ray through the vertex two walls share could land a hair
+    # outside both; a tolerance of 64 ulp extends each wall by 64 ulp of its length (7.6e-4 cm
+    # per metre of wall in float32, 1.4e-12 cm in float64).
+    tolerance = 64 * jnp.finfo(u.dtype).eps
+    hit = (~parallel) & (t >= 0.0) & (u >= -tolerance) & (u <= 1.0 + tolerance)
     ranges = jnp.min(jnp.where(hit, t, jnp.inf), axis=-1)
     return jnp.minimum(ranges, max_range)
 

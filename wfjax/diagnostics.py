@@ -1,0 +1,119 @@
+"""Is a tuned result a property of the robot? Checks that come with every TuneResult.
+
+- ``at_bound``: gains within 0.1% (of the box width) of a bound of the search space; the
+  optimum may lie outside it (widen ``encoding``).
+- ``clamp_fraction`` and ``heading_rms_deg`` on the straights (steps whose robot centre is more
+  than ``STRAIGHT_CLEARANCE`` cm from every wall end point): how often the controller's command
+  sits on its +-output_limit clamp, and the RMS of the heading against the nearest followed
+  wall. Saturating while turning a corner is fine; wobbling along a wall is not.
+- ``perturbation``: the median relative change of the fitness over ``PERTURBATION_DRAWS`` draws
+  of the gains moved by up to ``PERTURBATION_SIZE`` (relative, uniform), scored in one call;
+  ``perturbation_p90`` the 90th percentile of the absolute change. A fitness that moves by much
+  more than the gains did belongs to a fragile (chaotic) run, not to the robot.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+STRAIGHT_CLEARANCE = 40.0  # cm from every wall end point
+PERTURBATION_DRAWS = 32
+PERTURBATION_SIZE = 1e-3
+BOUND_TOLERANCE = 1e-3  # of the bound width
+CLAMP_WARNING = 0.01  # of the straight steps
+HEADING_WARNING_DEG = 5.0
+PERTURBATION_WARNING = 0.10
+NAMES = ("Kp", "Ki", "Kd")
+
+
+def perturbed_gains(gains: np.ndarray, seed: int = 0) -> np.ndarray:
+    """(S, 3) gains -> (S, DRAWS, 3) draws ``g (1 + U(-size, size))`` (float32), fixed seed."""
+    gains = np.asarray(gains, np.float64)
+    rng = np.random.default_rng(seed)
+    factor = 1.0 + rng.uniform(-PERTURBATION_SIZE, PERTURBATION_SIZE, (gains.shape[0], PERTURBATION_DRAWS, 3))
+    return (gains[:, None, :] * factor).astype(np.float32)
+
+
+def straight_mask(traj, cfg) -> np.ndarray:
+    """(T,) steps whose robot centre is farther than STRAIGHT_CLEARANCE cm from every wall end."""
+    ends = np.asarray(cfg.geometry.walls).reshape(-1, 2)
+    position = np.stack([traj.x, traj.y], axis=1)
+    nearest = np.linalg.norm(position[:, None, :] - ends[None], axis=-1).min(axis=1)
+    return (nearest > STRAIGHT_CLEARANCE) & ~np.asarray(traj.crashed)
+
+
+def heading_errors(traj, cfg) -> np.ndarray:
+    """(T,) heading minus the direction of the nearest followed wall, wrapped to [-pi, pi)."""
+    geo = cfg.geometry
+    walls = np.asarray(geo.walls)[geo.followed]
+    a, b = walls[:, 0], walls[:, 1]
+    s = b - a
+    p = np.stack([traj.x, traj.y], axis=1)[:, None, :]
+    u = np.clip(((p - a) * s).sum(-1) / (s * s).sum(-1), 0.0, 1.0)
+    distance = np.linalg.norm(p - (a + u[..., None] * s), axis=-1)
+    direction = np.arctan2(s[:, 1], s[:, 0])[np.argmin(distance, axis=1)]
+    return (np.asarray(traj.theta) - direction + np.pi) % (2 * np.pi) - np.pi
+
+
+def behaviour(traj, cfg) -> dict:
+    """clamp_fraction and heading_rms_deg of a Trajectory on the straights."""
+    straight = straight_mask(traj, cfg)
+    if not straight.any():
+        return {"clamp_fraction": float("nan"), "heading_rms_deg": float("nan"), "straight_steps": 0}
+    limit = cfg.controller.output_limit
+    clamped = np.abs(np.asarray(traj.omega_command)) >= limit * (1 - 1e-6)
+    heading = heading_errors(traj, cfg)[straight]
+    return {
+        "clamp_fraction": float(clamped[straight].mean()),
+        "heading_rms_deg": float(np.degrees(np.sqrt(np.mean(heading**2)))),
+        "straight_steps": int(straight.sum()),
+    }
+
+
+def at_bound(gains, cfg) -> dict:
+    """{gain name: "lower" | "upper"} for gains within BOUND_TOLERANCE of a bound."""
+    lower, upper = np.asarray(cfg.encoding.lower), np.asarray(cfg.encoding.upper)
+    width = upper - lower
+    out = {}
+    for name, g, lo, hi, w in zip(NAMES, gains, lower, upper, width, strict=True):
+        if g >= hi - BOUND_TOLERANCE * w:
+            out[name] = "upper"
+        elif g <= lo + BOUND_TOLERANCE * w and lo > 0:
+            out[name] = "lower"  # a gain of 0 at the lower bound 0 is a choice, not a wall
+    return out
+
+
+def perturbation(fitness: float, draws: np.ndarray) -> dict:
+    """Median relative change and the 90th percentile of its size, of (DRAWS,) draws' fitness."""
+    change = np.asarray(draws, np.float64) / fitness - 1.0 if fitness > 0 else np.zeros(len(draws))
+    return {
+        "perturbation": float(np.median(change)),
+        "perturbation_p90": float(np.quantile(np.abs(change), 0.9)),
+    }
+
+
+def diagnose(gains, fitness: float, draws: np.ndarray, traj, cfg) -> dict:
+    """All checks of one result, with ``warnings``: one line of advice for each that fails."""
+    out = {"at_bound": at_bound(gains, cfg), **behaviour(traj, cfg), **perturbation(fitness, draws)}
+    warnings = []
+    for name, side in out["at_bound"].items():
+        warnings.append(
+            f"{name} is on the {side} bound of the search space: the optimum may lie beyond it "
+            "(widen encoding, e.g. encoding.preset = 'custom' with a larger leading_exponent)"
+        )
+    if out["clamp_fraction"] > CLAMP_WARNING:
+        warnings.append(
+            f"the turn command is on its clamp on {100 * out['clamp_fraction']:.1f}% of the straight steps "
+            f"(> {100 * CLAMP_WARNING:.0f}%): the gains wobble along the walls"
+        )
+    if out["heading_rms_deg"] > HEADING_WARNING_DEG:
+        warnings.append(
+            f"heading RMS on the straights is {out['heading_rms_deg']:.1f} deg (> {HEADING_WARNING_DEG:.0f})"
+        )
+    if abs(out["perturbation"]) > PERTURBATION_WARNING:
+        warnings.append(
+            f"moving the gains by {PERTURBATION_SIZE:g} changes the fitness by "
+            f"{100 * out['perturbation']:+.0f}% (median): the result is fragile"
+        )
+    out["warnings"] = warnings
+    return out
