@@ -240,6 +240,10 @@ def main(argv=None):
     ga_cfg = dataclasses.replace(cfg, optimizer="ga")
     out["ga_compile_s"] = wfjax.tune(dataclasses.replace(ga_cfg, generations=1)).timing.compile_s
     out["ga_ms_per_generation"], _ = wfjax_generation_ms(ga_cfg, repeats)
+    # The peers implement the first round's model (forward Euler, ideal wheels, plain MSE):
+    # wfjax is timed on it too, so that the peers are compared on the same simulation.
+    peer_cfg = peers.peer_model(cfg)
+    out["aca_ms_per_generation_peer_model"], _ = wfjax_generation_ms(peer_cfg, repeats)
 
     # 3. Scaling, time to a common target and the compilation cache: all wfjax, measured
     # before any peer runs (numba's worker threads must not share the cores with XLA's).
@@ -253,23 +257,23 @@ def main(argv=None):
     gains = np.random.default_rng(1).uniform(0, 1, (cfg.population, 3))
     timings = {}
     for name, dtype in (("float64", np.float64), ("float32", np.float32)):
-        params = peers.flat_params(cfg, dtype)
+        params = peers.flat_params(peer_cfg, dtype)
         start = time.perf_counter()
         peers.numba_fitness(gains, params)
         timings[f"numba_{name}_first_call_s"] = time.perf_counter() - start
         timings[f"numba_{name}_ms"] = median_ms(lambda p=params: peers.numba_fitness(gains, p), repeats)
     out.update(timings)
     out["numba_ms_per_generation"] = min(timings["numba_float64_ms"], timings["numba_float32_ms"])
-    params64 = peers.flat_params(cfg)
+    params64 = peers.flat_params(peer_cfg)
     out["numpy_ms_per_generation"] = median_ms(lambda: peers.numpy_fitness(gains, params64), 3)
     sample = 1 if args.quick else 3
-    per_candidate = median_ms(lambda: [reference.rollout(g, cfg) for g in gains[:sample]], 1, warmup=0)
+    per_candidate = median_ms(lambda: [reference.rollout(g, peer_cfg) for g in gains[:sample]], 1, warmup=0)
     out["python_ms_per_generation"] = per_candidate / sample * cfg.population
     out["python_candidates_timed"] = sample
     out["paper_aca_ms_per_generation"] = PAPER_ACA_MS
     out["paper_ga_ms_per_generation"] = PAPER_GA_MS
 
-    out.update(reference_check(cfg, args.quick))
+    out.update(reference_check(peer_cfg, args.quick))
 
     print(markdown(out))
     if args.json:
@@ -287,9 +291,10 @@ def markdown(o) -> str:
         "|---|---:|---:|",
     ]
     for label, key in (
-        ("wfjax ACA (ask + evaluate + tell)", "aca_ms_per_generation"),
-        ("wfjax GA", "ga_ms_per_generation"),
-        ("numba, parallel, fastmath (best of float32/64)", "numba_ms_per_generation"),
+        ("wfjax ACA (ask + evaluate + tell), default model", "aca_ms_per_generation"),
+        ("wfjax GA, default model", "ga_ms_per_generation"),
+        ("wfjax ACA, the peers' model (Euler, ideal wheels)", "aca_ms_per_generation_peer_model"),
+        ("numba, parallel, fastmath (best of float32/64), the peers' model", "numba_ms_per_generation"),
         ("NumPy, vectorised over candidates", "numpy_ms_per_generation"),
         ("Python, one candidate at a time", "python_ms_per_generation"),
         ("paper, ACA (MATLAB)", "paper_aca_ms_per_generation"),

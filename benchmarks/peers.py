@@ -18,8 +18,22 @@ import numpy as np
 from wfjax.sim import wall_arrays
 
 
+def peer_model(cfg):
+    """``cfg`` with the model the peers implement: the first round's forward-Euler step, ideal
+    wheels and the plain objective (no turn effort)."""
+    import dataclasses
+
+    return dataclasses.replace(
+        cfg,
+        robot=dataclasses.replace(cfg.robot, motor_tau=0.0),
+        simulation=dataclasses.replace(cfg.simulation, integrator="euler", effort_weight=0.0),
+    )
+
+
 def flat_params(cfg, dtype=np.float64) -> dict:
     """Everything the peers need from a TuneConfig, as NumPy arrays and floats."""
+    if cfg != peer_model(cfg):
+        raise ValueError("the peers implement the first round's model only: use peer_model(cfg)")
     geo = cfg.geometry
     w = wall_arrays(geo)
     r, s, c, m = cfg.robot, cfg.sensor, cfg.controller, cfg.simulation

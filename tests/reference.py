@@ -49,7 +49,7 @@ def rollout(gains, cfg):
         gains: (3,) Kp, Ki, Kd. cfg: TuneConfig (noise-free).
 
     Returns:
-        dict with fitness, objective, true_mse, crashed, crash_step, lost_steps, progress.
+        dict with fitness, objective, effort, true_mse, crashed, crash_step, lost_steps, progress.
     """
     kp, ki, kd = (float(g) for g in gains)
     geo = cfg.geometry
@@ -117,6 +117,34 @@ def rollout(gains, cfg):
         mean = command + (actual - command) * r.motor_tau / h * (1 - math.exp(-h / r.motor_tau))
         return end, mean
 
+    def lagged_motion(x, y, theta, wheels, command, intervals=128):
+        """h seconds of lagging wheels. Each wheel's speed is on its exponential, so the heading
+        is known in closed form; the position integral of v(s) (cos, sin) theta(s) is taken by
+        composite Simpson's rule on ``intervals`` intervals (error about 1e-9 cm per step)."""
+        tau = r.motor_tau
+
+        def wheel(k, s):
+            return command[k] + (wheels[k] - command[k]) * math.exp(-s / tau)
+
+        def heading(s):  # theta + integral of R (wr - wl) / L over [0, s]
+            turn = (command[0] - command[1]) * s + (
+                (wheels[0] - command[0]) - (wheels[1] - command[1])
+            ) * tau * (1 - math.exp(-s / tau))
+            return theta + r.wheel_radius * turn / r.wheel_base
+
+        def velocity(s):
+            v = r.wheel_radius * (wheel(0, s) + wheel(1, s)) / 2
+            return v * math.cos(heading(s)), v * math.sin(heading(s))
+
+        delta = h / intervals
+        dx = dy = 0.0
+        for j in range(intervals + 1):
+            weight = 1 if j in (0, intervals) else (4 if j % 2 else 2)
+            vx, vy = velocity(j * delta)
+            dx += weight * vx
+            dy += weight * vy
+        return x + dx * delta / 3, y + dy * delta / 3, heading(h), [wheel(0, h), wheel(1, h)]
+
     x, y, theta = (float(v) for v in geo.start)
     previous_error = sensed(x, y, theta) - c.setpoint
     integral = 0.0
@@ -124,7 +152,7 @@ def rollout(gains, cfg):
     blend = m.dt / (c.derivative_filter + m.dt)
     alive = True
     arc = arc_position(x, y)
-    progress = cost = objective = true_sq = 0.0
+    progress = cost = objective = true_sq = effort = 0.0
     alive_steps = lost_steps = 0
     for t in range(m.steps):
         wall_distance = min(point_wall_distance(x, y, a, b)[0] for a, b in walls)
@@ -151,13 +179,17 @@ def rollout(gains, cfg):
             for k in range(substeps):
                 if k > 0 and touching(x, y):
                     break  # stopped against the wall; the next step records the collision
+                if r.motor_tau > 0 and m.integrator == "exact":
+                    x, y, theta, wheels = lagged_motion(x, y, theta, wheels, (right, left))
+                    continue
                 (end_r, mean_r), (end_l, mean_l) = lag(wheels[0], right), lag(wheels[1], left)
                 wheels = [end_r, end_l]
                 v = r.wheel_radius * (mean_r + mean_l) / 2
                 omega = r.wheel_radius * (mean_r - mean_l) / r.wheel_base
                 x, y, theta = move(x, y, theta, v, omega)
-            cost += step_cost(error, t * m.dt)
+            cost += step_cost(error, t * m.dt) + m.effort_weight * u**2
             objective += step_cost(error, t * m.dt)
+            effort += u**2
             true_sq += (wall_distance - c.setpoint) ** 2
             alive_steps += 1
             lost_steps += error >= s.max_range - c.setpoint
@@ -172,6 +204,7 @@ def rollout(gains, cfg):
     return {
         "fitness": fitness,
         "objective": objective,
+        "effort": effort / max(alive_steps, 1),
         "true_mse": true_sq / max(alive_steps, 1),
         "crashed": not alive,
         "crash_step": alive_steps,

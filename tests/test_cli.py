@@ -21,6 +21,7 @@ def test_tune_writes_result_and_figures_and_refuses_to_overwrite(tmp_path, capsy
     code, out, err = run(capsys, "tune", "--generations", "4", "--out", str(out_dir), "--seed", "2")
     assert code == 0, err
     assert "[aca] generation 4/4" in out and "Kp=" in out and "ms per generation" in out
+    assert "on the straights: turn command on its clamp" in out  # the diagnostics line
     for name in cli.RESULT_FILES:
         assert (out_dir / name).stat().st_size > 0
     result = wfjax.TuneResult.from_json(out_dir / "result.json")
@@ -126,6 +127,6 @@ def test_tune_with_robust_and_acor_from_a_config_file(tmp_path, capsys):
     )
     code, out, err = run(capsys, "tune", "--config", str(path), "--out", str(tmp_path / "o"))
     assert code == 0, err
-    assert "ACOR on l_room" in out and "(mse, worst over 2 scenarios)" in out
+    assert "ACOR on l_room" in out and "(mse + 2 x turn effort, worst over 2 scenarios)" in out
     result = wfjax.TuneResult.from_json(tmp_path / "o" / "result.json")
     assert result.config.robust.samples == 2 and "nominal_fitness" in result.summary

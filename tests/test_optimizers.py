@@ -81,12 +81,15 @@ def test_new_numbers_do_not_recompile_and_share_a_program(name):
     cfg = config(name)
     other = changed_numbers(cfg, name)
     assert optimizers.make(other) is optimizers.make(cfg)  # structure only
-    wfjax.tune(cfg)
-    again = wfjax.tune(other)
+    wfjax.minimize(parabola, cfg)
+    again = wfjax.minimize(parabola, other)
     assert again.timing.compile_s == 0.0
-    # colonies with different numbers in one program: each as if run alone
-    both = wfjax.tune_many([cfg, other])
-    assert both[1].gains == again.gains and both[1].fitness == again.fitness
+    assert again.gains != wfjax.minimize(parabola, cfg).gains or name == "adam"  # the numbers count
+    # colonies with different numbers in one program on the simulator: each as if run alone
+    short = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, steps=100))
+    alone = wfjax.tune(changed_numbers(short, name))
+    both = wfjax.tune_many([short, changed_numbers(short, name)])
+    assert both[1].gains == alone.gains and both[1].fitness == alone.fitness
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -9,9 +9,10 @@ import dataclasses
 
 import wfjax
 
-# The first round's model: forward Euler, ideal wheels. The pinned numbers belong to it.
+# The first round's model and objective: forward Euler, ideal wheels, the plain MSE.
 EULER = wfjax.TuneConfig(
-    robot=wfjax.RobotConfig(motor_tau=0.0), simulation=wfjax.SimulationConfig(integrator="euler")
+    robot=wfjax.RobotConfig(motor_tau=0.0),
+    simulation=wfjax.SimulationConfig(integrator="euler", effort_weight=0.0),
 )
 PINNED = {
     "aca": ((0.920769989490509, 0.08600999414920807, 0.6758900284767151), 2.1745498180389404),

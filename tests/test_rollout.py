@@ -34,9 +34,11 @@ def test_good_gains_follow_a_full_lap_without_collision():
     assert s["progress"] >= loop  # more than one lap: all five inner corners and the outer one
     assert not tr.crashed.any()
     assert tr.wall_distance.min() > DEFAULT.robot.body_radius
-    # No failure: the fitness is exactly the objective, the paper's eq. (18).
-    assert s["fitness"] == s["objective"]
-    assert s["fitness"] == pytest.approx(np.mean(tr.error**2), rel=1e-5)
+    # No failure: the fitness is exactly the objective, the paper's eq. (18), plus the effort.
+    w = DEFAULT.simulation.effort_weight
+    assert s["fitness"] == pytest.approx(s["objective"] + w * s["effort"], rel=1e-6)
+    assert s["objective"] == pytest.approx(np.mean(tr.error**2), rel=1e-5)
+    assert s["effort"] == pytest.approx(np.mean(tr.omega_command**2), rel=1e-5)
 
 
 @pytest.mark.parametrize("preset", ["straight", "rectangle", "l_room", "corridor"])
@@ -60,10 +62,12 @@ def test_good_gains_follow_every_preset(preset):
 )
 def test_rollout_matches_numpy_reference(preset, gains, objective):
     cfg = LOST if preset == "lost" else dataclasses.replace(DEFAULT, course=wfjax.CourseConfig(preset=preset))
-    cfg = with_sim(cfg, objective=objective, precision="float64", steps=400)
+    # Four plant sub-steps shrink the lag's quadrature error (order h^5) 1000-fold, so the
+    # comparison checks the code, not the quadrature, even where corners amplify differences.
+    cfg = with_sim(cfg, objective=objective, precision="float64", steps=400, substeps=4)
     want = reference.rollout(gains, cfg)
     got = wfjax.simulate(gains, cfg).summary
-    for key in ("fitness", "objective", "true_mse", "progress"):
+    for key in ("fitness", "objective", "effort", "true_mse", "progress"):
         assert got[key] == pytest.approx(want[key], rel=1e-6, abs=1e-6), key
     for key in ("crashed", "crash_step", "lost_steps"):
         assert got[key] == want[key], key
@@ -80,7 +84,7 @@ def test_rollout_matches_numpy_reference(preset, gains, objective):
 )
 def test_models_match_numpy_reference(integrator, motor_tau, dt, gains):
     cfg = dataclasses.replace(DEFAULT, robot=wfjax.RobotConfig(motor_tau=motor_tau))
-    cfg = with_sim(cfg, integrator=integrator, dt=dt, precision="float64", steps=int(20 / dt))
+    cfg = with_sim(cfg, integrator=integrator, dt=dt, precision="float64", steps=int(20 / dt), substeps=4)
     want = reference.rollout(gains, cfg)
     got = wfjax.simulate(gains, cfg).summary
     for key in ("fitness", "objective", "true_mse", "progress"):
@@ -95,7 +99,8 @@ def test_reference_cases_exercise_the_penalties():
     lost = reference.rollout((0.05, 0.0, 0.0), with_sim(LOST, precision="float64", steps=400))
     assert crash["crashed"] and crash["fitness"] > crash["objective"]
     assert lost["lost_steps"] == 400 and not lost["crashed"]
-    assert lost["fitness"] == pytest.approx(lost["objective"] + (50.0 - 20.0) ** 2)  # full stall
+    w = cfg.simulation.effort_weight  # full stall, and the effort of circling
+    assert lost["fitness"] == pytest.approx(lost["objective"] + w * lost["effort"] + (50.0 - 20.0) ** 2)
 
 
 def test_batch_equals_singles_bit_identical_and_no_recompile():
@@ -182,7 +187,8 @@ def test_losing_the_wall_and_stalling_score_worse_than_following():
     s = wfjax.summarize(np.array([[0.05, 0.0, 0.0]], np.float32), cfg)
     c_worst = (100.0 - 20.0) ** 2
     assert abs(float(s.progress[0])) < 1.0
-    assert float(s.fitness[0]) == pytest.approx(float(s.objective[0]) + c_worst, rel=1e-5)
+    w = cfg.simulation.effort_weight
+    assert float(s.fitness[0]) == pytest.approx(float(s.objective[0] + w * s.effort[0]) + c_worst, rel=1e-5)
 
 
 def test_objectives_relate_as_documented():
@@ -190,9 +196,13 @@ def test_objectives_relate_as_documented():
     rmse = wfjax.simulate(GOOD_GAINS, with_sim(objective="rmse"))
     iae = wfjax.simulate(GOOD_GAINS, with_sim(objective="iae"))
     itae = wfjax.simulate(GOOD_GAINS, with_sim(objective="itae"))
+    effort = DEFAULT.simulation.effort_weight * np.mean(mse.omega_command**2)  # the same in all four
     assert rmse.summary["fitness"] == pytest.approx(math.sqrt(mse.summary["fitness"]), rel=1e-6)
-    assert iae.summary["fitness"] == pytest.approx(np.mean(np.abs(mse.error)), rel=1e-5)
-    assert itae.summary["fitness"] == pytest.approx(np.mean(mse.t * np.abs(mse.error)), rel=1e-5)
+    assert iae.summary["fitness"] == pytest.approx(np.mean(np.abs(mse.error)) + effort, rel=1e-5)
+    assert itae.summary["fitness"] == pytest.approx(np.mean(mse.t * np.abs(mse.error)) + effort, rel=1e-5)
+    paper = wfjax.simulate(GOOD_GAINS, with_sim(effort_weight=0.0))  # eq. (18) alone
+    assert paper.summary["fitness"] == paper.summary["objective"]
+    assert paper.summary["fitness"] == pytest.approx(np.mean(mse.error**2), rel=1e-5)
 
 
 def test_trajectory_shapes_and_ground_truth():

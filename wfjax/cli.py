@@ -57,10 +57,12 @@ def format_gains(gains, cfg) -> str:
 
 
 def objective_label(cfg) -> str:
-    """'mse', or 'mse, cvar over 12 scenarios' for robust tuning."""
+    """'mse + 2 x turn effort', or '..., cvar over 12 scenarios' for robust tuning."""
+    m = cfg.simulation
+    label = f"{m.objective} + {m.effort_weight:g} x turn effort" if m.effort_weight else m.objective
     if not cfg.robust.samples:
-        return cfg.simulation.objective
-    return f"{cfg.simulation.objective}, {cfg.robust.aggregate} over {cfg.robust.samples} scenarios"
+        return label
+    return f"{label}, {cfg.robust.aggregate} over {cfg.robust.samples} scenarios"
 
 
 def describe_run(summary: dict, cfg) -> str:

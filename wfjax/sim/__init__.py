@@ -5,7 +5,7 @@ over scenarios) and ``RolloutStatic`` (Python sizes, static under jit); ``rollou
 params, static, key)`` runs one robot as a single ``lax.scan`` and returns its ``Summary``
 (or also its per-step ``Trace``). Modules: ``course`` (walls, presets), ``sensor`` (ray
 casting), ``robot`` (differential drive), ``controller`` (PID), ``rollout`` (the loop),
-``config`` (their configuration sections).
+``params`` (SimParams from a configuration), ``config`` (their configuration sections).
 
 Example::
 
@@ -13,6 +13,16 @@ Example::
     fitness = jax.jit(jax.vmap(lambda g: wfjax.sim.rollout(g, params, static).fitness))(gains)
 """
 
-from wfjax.sim.rollout import RolloutStatic, SimParams, Summary, Trace, rollout, sim_params, wall_arrays
+from wfjax.sim.params import RolloutStatic, SimParams, plant_substeps, sim_params, wall_arrays
+from wfjax.sim.rollout import Summary, Trace, rollout
 
-__all__ = ["RolloutStatic", "SimParams", "Summary", "Trace", "rollout", "sim_params", "wall_arrays"]
+__all__ = [
+    "RolloutStatic",
+    "SimParams",
+    "Summary",
+    "Trace",
+    "plant_substeps",
+    "rollout",
+    "sim_params",
+    "wall_arrays",
+]

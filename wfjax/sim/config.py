@@ -185,7 +185,11 @@ class SimulationConfig:
     no sub-step moves the robot farther than half its body radius, which keeps it from
     passing through a wall at any ``dt``). ``integrator = "exact"`` (default) advances each
     sub-step along the unicycle's exact arc; ``"euler"`` is the first round's forward-Euler
-    step (the paper's eq. 2 as printed), kept to reproduce and compare its numbers."""
+    step (the paper's eq. 2 as printed), kept to reproduce and compare its numbers.
+
+    ``effort_weight`` (cm^2 per (rad/s)^2, default 2) adds ``effort_weight * u^2`` per step
+    for the turn command u: without it the MSE rewards gains that saturate and wobble along
+    every wall (benchmarks/landscape.py); 0 gives the paper's eq. (18) alone."""
 
     dt: float = 0.05
     steps: int = 800
@@ -196,6 +200,7 @@ class SimulationConfig:
     precision: str = "float32"
     integrator: str = "exact"
     substeps: int = 1
+    effort_weight: float = 2.0
 
     def __post_init__(self):
         number("simulation.dt", self.dt, 0.0, 10.0, low_open=True)
@@ -207,6 +212,7 @@ class SimulationConfig:
         choice("simulation.precision", self.precision, PRECISIONS)
         choice("simulation.integrator", self.integrator, INTEGRATORS)
         integer("simulation.substeps", self.substeps, 1, 1000)
+        number("simulation.effort_weight", self.effort_weight, 0.0, 1e6)
 
     @property
     def duration(self) -> float:

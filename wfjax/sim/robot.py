@@ -88,6 +88,51 @@ def lag_coefficients(motor_tau: float, dt: float) -> tuple[float, float]:
     return decay, motor_tau * (1.0 - decay) / dt
 
 
+# Three-point Gauss-Legendre on [0, 1]: (node, weight).
+GAUSS = (
+    (0.5 - 0.5 * math.sqrt(0.6), 5.0 / 18.0),
+    (0.5, 8.0 / 18.0),
+    (0.5 + 0.5 * math.sqrt(0.6), 5.0 / 18.0),
+)
+
+
+def lag_nodes(motor_tau: float, dt: float) -> tuple[tuple[float, float, float, float], ...]:
+    """(s, weight, exp(-s / tau), tau (1 - exp(-s / tau))) at the Gauss-Legendre nodes s of
+    ``dt`` (host-side float64), for ``lagged_step``."""
+    out = []
+    for fraction, weight in GAUSS:
+        s = fraction * dt
+        decay = math.exp(-s / motor_tau) if motor_tau > 0 else 0.0
+        out.append((s, weight, decay, motor_tau * (1.0 - decay)))
+    return tuple(out)
+
+
+def lagged_step(x, y, theta, speed_command, omega_command, speed_gap, omega_gap, mean_factor, nodes, dt):
+    """Pose after ``dt`` s while the body velocity lags its command exponentially.
+
+    With gaps ``g = initial - command``, ``v(s) = v_c + g_v e^(-s/tau)`` and the heading is
+    exact, ``theta(s) = theta + omega_c s + g_omega tau (1 - e^(-s/tau))``; the position
+    integral of ``v(s) (cos, sin) theta(s)`` is taken by three-point Gauss-Legendre on those
+    exact curves (error of order dt^7: below 1e-6 cm per 0.05 s step at the default lag, even
+    for a full-range jump of the turn command).
+
+    Args:
+        nodes: (3, 4) array of ``lag_nodes``; mean_factor: ``lag_coefficients``' second value.
+
+    Returns:
+        (x, y, theta, mean angular velocity over dt).
+    """
+    dx = dy = 0.0
+    for i in range(len(GAUSS)):
+        s, weight, decay, lag = nodes[i, 0], nodes[i, 1], nodes[i, 2], nodes[i, 3]
+        heading = theta + omega_command * s + omega_gap * lag
+        speed = weight * (speed_command + speed_gap * decay)
+        dx = dx + speed * jnp.cos(heading)
+        dy = dy + speed * jnp.sin(heading)
+    omega_mean = omega_command + omega_gap * mean_factor
+    return x + dt * dx, y + dt * dy, theta + omega_mean * dt, omega_mean
+
+
 def wheel_lag(actual, command, decay, mean_factor):
     """First-order lag of a wheel's speed towards a held command, integrated exactly:
     ``d actual / dt = (command - actual) / motor_tau`` over one sub-step, with the

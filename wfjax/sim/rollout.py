@@ -8,82 +8,29 @@ Fitness (lower is better), with ``c`` the objective's per-step cost and ``c_wors
 its worst value for a sensed range in ``[0, max_range]``:
 
     fitness = (1/T) sum_t cost_t + stall_weight * c_worst * shortfall
-    cost_t  = c(e_t)                   while the robot has not touched a wall
-            = crash_weight * c_worst   on every step from the touch on
+    cost_t  = c(e_t) + effort_weight u_t^2  while the robot has not touched a wall
+            = crash_weight * c_worst        on every step from the touch on
     shortfall = clip(1 - progress / (min_progress * speed * T dt), 0, 1)
 
-so a run that follows the wall without collision and with enough progress scores
-exactly the objective. ``rmse`` takes the square root of the whole. Losing the wall
-(every ray misses) reads ``max_range`` and so costs ``c(max_range - setpoint)``.
+with ``u_t`` the controller's clamped turn command (rad/s), so a run that follows the wall
+without collision and with enough progress scores exactly ``objective + effort_weight *
+effort`` (the paper's eq. 18 alone when ``effort_weight`` = 0). ``rmse`` takes the square
+root of the whole. Losing the wall (every ray misses) reads ``max_range`` and so costs
+``c(max_range - setpoint)``.
 Invalid gains (NaN, inf) score the worst fitness; no NaN leaves.
 """
 
 from __future__ import annotations
 
-import functools
-import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from wfjax.sim import controller as _controller
 from wfjax.sim import robot as _robot
 from wfjax.sim import sensor as _sensor
-
-
-class SimParams(NamedTuple):
-    """Traced numbers of one scenario (a pytree; vmappable over scenarios).
-
-    Attributes:
-        wall_start: (num_walls, 2) cm. wall_vec: (num_walls, 2) cm.
-        wall_inv_len2: (num_walls,) 1/cm^2.
-        followed: (num_walls,) 1.0 for walls of the followed wall, else 0.0.
-        wall_arc: (num_walls,) arc length of the followed wall at each wall's start, cm.
-        wall_len: (num_walls,) cm.
-        loop_length: () length of a closed followed wall, cm; 0 for an open one.
-        start: (3,) x cm, y cm, theta rad.
-        ray_angles: (num_rays,) rad. Every other field is a () scalar in cm, s, rad.
-    """
-
-    wall_start: jax.Array
-    wall_vec: jax.Array
-    wall_inv_len2: jax.Array
-    followed: jax.Array
-    wall_arc: jax.Array
-    wall_len: jax.Array
-    loop_length: jax.Array
-    start: jax.Array
-    ray_angles: jax.Array
-    max_range: jax.Array
-    noise_std: jax.Array
-    speed: jax.Array
-    wheel_base: jax.Array
-    wheel_radius: jax.Array
-    max_wheel_speed: jax.Array
-    wheel_decay: jax.Array
-    wheel_mean: jax.Array
-    body_radius: jax.Array
-    setpoint: jax.Array
-    output_limit: jax.Array
-    integral_limit: jax.Array
-    derivative_filter: jax.Array
-    dt: jax.Array
-    crash_weight: jax.Array
-    stall_weight: jax.Array
-    min_progress: jax.Array
-
-
-class RolloutStatic(NamedTuple):
-    """Python-level sizes and switches (static under jit)."""
-
-    steps: int
-    objective: str
-    noisy: bool
-    integrator: str = "exact"
-    substeps: int = 1
-    lag: bool = False  # robot.motor_tau > 0: the wheels' speeds are state
+from wfjax.sim.params import RolloutStatic, SimParams
 
 
 class Summary(NamedTuple):
@@ -92,6 +39,7 @@ class Summary(NamedTuple):
     Attributes:
         fitness: objective plus penalties (lower is better).
         objective: the plain objective over the steps driven before any collision.
+        effort: mean squared turn command over those steps, (rad/s)^2.
         true_mse: mean of (true wall distance - setpoint)^2 before any collision, cm^2.
         crashed: whether the body touched a wall. crash_step: first such step (steps if none).
         lost_steps: steps on which every ray missed. progress: along the followed wall, cm.
@@ -99,6 +47,7 @@ class Summary(NamedTuple):
 
     fitness: jax.Array
     objective: jax.Array
+    effort: jax.Array
     true_mse: jax.Array
     crashed: jax.Array
     crash_step: jax.Array
@@ -134,94 +83,10 @@ class _Carry(NamedTuple):
     progress: jax.Array
     cost: jax.Array
     objective: jax.Array
+    effort: jax.Array
     true_sq: jax.Array
     alive_steps: jax.Array
     lost_steps: jax.Array
-
-
-def sim_params(cfg, dtype=jnp.float32) -> tuple[SimParams, RolloutStatic]:
-    """Build the traced parameters and static sizes of a ``TuneConfig``.
-
-    Cached on the simulator's sections, so that the optimiser fields (seed, ...) do not
-    rebuild them and repeated ``evaluate`` calls cost no host work. The arrays live on the
-    default device; ``wfjax.objective`` replicates them over all devices.
-    """
-    return _sim_params(
-        cfg.course, cfg.robot, cfg.sensor, cfg.controller, cfg.simulation, jnp.dtype(dtype).name
-    )
-
-
-def wall_arrays(geo) -> dict:
-    """NumPy float64 per-wall constants of a CourseGeometry: ``start`` (W, 2), ``vec`` (W, 2),
-    ``length`` (W,), ``followed`` (W,) 0/1, ``arc`` (W,) arc length of the followed wall at
-    each wall's start, and ``loop``, the length of a closed followed wall (0 if open), cm."""
-    walls = np.asarray(geo.walls, dtype=np.float64)
-    vec = walls[:, 1] - walls[:, 0]
-    length = np.linalg.norm(vec, axis=-1)
-    followed = np.zeros(len(walls))
-    followed[geo.followed] = 1.0
-    arc = np.zeros(len(walls))
-    arc[geo.followed] = np.concatenate([[0.0], np.cumsum(length[geo.followed])[:-1]])
-    loop = float(length[geo.followed].sum()) if geo.closed else 0.0
-    return {
-        "start": walls[:, 0],
-        "vec": vec,
-        "length": length,
-        "followed": followed,
-        "arc": arc,
-        "loop": loop,
-    }
-
-
-@functools.lru_cache(maxsize=32)
-def _sim_params(course, robot, sensor, controller, simulation, dtype):
-    geo = course.geometry(controller.setpoint)
-    w = wall_arrays(geo)
-    r, s, c, m = robot, sensor, controller, simulation
-    substeps = plant_substeps(r, m)
-    lag = _robot.lag_coefficients(r.motor_tau, m.dt / substeps)
-
-    def arr(v):
-        return jnp.asarray(v, dtype=dtype)
-
-    params = SimParams(
-        wall_start=arr(w["start"]),
-        wall_vec=arr(w["vec"]),
-        wall_inv_len2=arr(1.0 / w["length"] ** 2),
-        followed=arr(w["followed"]),
-        wall_arc=arr(w["arc"]),
-        wall_len=arr(w["length"]),
-        loop_length=arr(w["loop"]),
-        start=arr(geo.start),
-        ray_angles=arr(s.angles),
-        max_range=arr(s.max_range),
-        noise_std=arr(s.noise_std),
-        speed=arr(r.speed),
-        wheel_base=arr(r.wheel_base),
-        wheel_radius=arr(r.wheel_radius),
-        max_wheel_speed=arr(r.max_wheel_speed),
-        wheel_decay=arr(lag[0]),
-        wheel_mean=arr(lag[1]),
-        body_radius=arr(r.body_radius),
-        setpoint=arr(c.setpoint),
-        output_limit=arr(c.output_limit),
-        integral_limit=arr(c.integral_limit),
-        derivative_filter=arr(c.derivative_filter),
-        dt=arr(m.dt),
-        crash_weight=arr(m.crash_weight),
-        stall_weight=arr(m.stall_weight),
-        min_progress=arr(m.min_progress),
-    )
-    static = RolloutStatic(m.steps, m.objective, s.noise_std > 0, m.integrator, substeps, r.motor_tau > 0)
-    return params, static
-
-
-def plant_substeps(robot, simulation) -> int:
-    """Plant sub-steps per control period: at least ``simulation.substeps``, and enough that
-    none moves the robot farther than half its body radius (so no wall is passed through:
-    a segment crossed in a sub-step of length l leaves an end point within l / 2 of it)."""
-    travel = robot.speed * simulation.dt
-    return max(simulation.substeps, math.ceil(travel / (0.5 * robot.body_radius) - 1e-9))
 
 
 def _step_cost(objective, error, time):
@@ -256,9 +121,11 @@ def _plant(x, y, theta, cos_theta, sin_theta, wheels, command, alive, p: SimPara
     """The plant over one control period with the ``command`` held (zero-order hold): wheel
     speeds (right, left) with ``static.lag``, else the (speed, omega) of ideal wheels.
 
-    ``static.substeps`` sub-steps of ``dt / substeps``: each wheel's speed lags its command
-    (exactly, ``robot.wheel_lag``), and the pose moves with the sub-step's mean body velocity,
-    along the exact arc or by a forward-Euler step. A sub-step whose end pose touches a wall
+    ``static.substeps`` sub-steps of ``dt / substeps``. Ideal wheels: the exact arc
+    (``robot.arc_step``) or a forward-Euler step. Lagging wheels: each wheel's speed on its
+    exact exponential (``robot.wheel_lag``) and the pose by ``robot.lagged_step`` (exact
+    heading, Gauss-Legendre position), or with ``euler`` a forward-Euler step at the sub-step's
+    mean body velocity. A sub-step whose end pose touches a wall
     stops the robot there (the next control step records the collision), so no wall is
     passed through. A robot that is not ``alive`` does not move.
 
@@ -270,15 +137,27 @@ def _plant(x, y, theta, cos_theta, sin_theta, wheels, command, alive, p: SimPara
 
     def substep(state, first: bool):
         x, y, theta, cos_t, sin_t, wheels, moving = state
-        if not first:
-            cos_t, sin_t = jnp.cos(theta), jnp.sin(theta)
-        if static.lag:
+        if static.lag and static.integrator == "exact":
+            live = moving.astype(x.dtype)
+            right, _ = _robot.wheel_lag(wheels[0], command[0], p.wheel_decay, p.wheel_mean)
+            left, _ = _robot.wheel_lag(wheels[1], command[1], p.wheel_decay, p.wheel_mean)
+            v_c, w_c = _robot.body_velocity(command[0], command[1], p.wheel_base, p.wheel_radius)
+            gap_r, gap_l = wheels[0] - command[0], wheels[1] - command[1]
+            v_g, w_g = _robot.body_velocity(gap_r, gap_l, p.wheel_base, p.wheel_radius)
+            x, y, theta, omega = _robot.lagged_step(
+                x, y, theta, live * v_c, live * w_c, live * v_g, live * w_g, p.wheel_mean, p.lag_nodes, h
+            )
+            wheels = (jnp.where(moving, right, wheels[0]), jnp.where(moving, left, wheels[1]))
+            return (x, y, theta, cos_t, sin_t, wheels, moving), omega
+        if static.lag:  # euler with lag: a forward-Euler step at the mean body velocity
             right, mean_right = _robot.wheel_lag(wheels[0], command[0], p.wheel_decay, p.wheel_mean)
             left, mean_left = _robot.wheel_lag(wheels[1], command[1], p.wheel_decay, p.wheel_mean)
             speed, omega = _robot.body_velocity(mean_right, mean_left, p.wheel_base, p.wheel_radius)
             wheels = (jnp.where(moving, right, wheels[0]), jnp.where(moving, left, wheels[1]))
         else:
             speed, omega = command
+        if not first:
+            cos_t, sin_t = jnp.cos(theta), jnp.sin(theta)
         speed = jnp.where(moving, speed, 0.0)
         omega = jnp.where(moving, omega, 0.0)
         x, y, theta = advance(x, y, theta, cos_t, sin_t, speed, omega, h)
@@ -352,6 +231,7 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
         zero,
         zero,
         zero,
+        zero,
     )
 
     def step(carry: _Carry, t):
@@ -381,8 +261,10 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
             carry.x, carry.y, carry.theta, cos_heading, sin_heading, carry.wheels, command, alive, p, static
         )
         time = t.astype(dtype) * p.dt
-        step_cost = _step_cost(static.objective, error, time)
+        error_cost = _step_cost(static.objective, error, time)
         live = alive.astype(dtype)
+        effort = carry.effort + live * u * u
+        step_cost = error_cost + p.effort_weight * u * u if static.effort else error_cost
         true_error = wall_distance - p.setpoint
         new = _Carry(
             x,
@@ -394,7 +276,8 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
             arc,
             progress,
             cost=carry.cost + jnp.where(alive, step_cost, crash_cost),
-            objective=carry.objective + live * step_cost,
+            objective=carry.objective + live * error_cost,
+            effort=effort,
             true_sq=carry.true_sq + live * true_error * true_error,
             alive_steps=carry.alive_steps + live,
             lost_steps=carry.lost_steps + live * (error >= p.max_range - p.setpoint),
@@ -419,6 +302,7 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
     summary = Summary(
         fitness=fitness,
         objective=jnp.where(valid, objective, worst),
+        effort=final.effort / jnp.maximum(final.alive_steps, 1.0),
         true_mse=final.true_sq / jnp.maximum(final.alive_steps, 1.0),
         crashed=~final.alive | ~valid,
         crash_step=jnp.where(valid, final.alive_steps, 0.0).astype(jnp.int32),
