@@ -25,6 +25,24 @@ import wfjax
 
 DEVICES = wfjax.use_cpu_cores()  # before JAX starts: one device per core
 
+
+def _wide_vectors() -> None:
+    """Let numba use the host's widest vectors (AVX-512 where present): LLVM prefers 256-bit
+    vectors by default on such CPUs. Must run before numba compiles anything."""
+    if "NUMBA_CPU_FEATURES" in os.environ:
+        return
+    try:
+        import llvmlite.binding as llvm
+    except ImportError:
+        return
+    features = llvm.get_host_cpu_features().flatten()
+    if "+avx512f" in features:
+        os.environ["NUMBA_CPU_NAME"] = llvm.get_host_cpu_name()
+        os.environ["NUMBA_CPU_FEATURES"] = features + ",-prefer-256-bit"
+
+
+_wide_vectors()
+
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
@@ -33,6 +51,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 sys.path.insert(0, str(Path(__file__).parent.parent / "tests"))  # the slow NumPy reference
 import peers  # noqa: E402
 import reference  # noqa: E402
+import simd_peer  # noqa: E402
 
 from wfjax import objective  # noqa: E402
 
@@ -77,6 +96,36 @@ def tune_wall_s(cfg):
     start = time.perf_counter()
     result = wfjax.tune(cfg)
     return time.perf_counter() - start, result
+
+
+def strongest_peer(cfg, repeats):
+    """SIMD numba on the default model: float32 and float64, 50 and 1000 candidates, checked
+    against wfjax in float64 on 64 gain sets."""
+    out = {"numba_cpu_features": os.environ.get("NUMBA_CPU_FEATURES", "host default")}
+    rng = np.random.default_rng(1)
+    for n in (50, 1000):
+        gains = rng.uniform(0, 1, (n, 3))
+        for name, dtype in (("float32", np.float32), ("float64", np.float64)):
+            params = simd_peer.simd_params(cfg, dtype)
+            start = time.perf_counter()
+            simd_peer.simd_fitness(gains, params)
+            if n == 50:
+                out[f"simd_{name}_first_call_s"] = time.perf_counter() - start
+            reps = repeats if n == 50 else max(3, repeats // 8)
+            out[f"simd_{name}_ms_{n}"] = median_ms(
+                lambda p=params, g=gains: simd_peer.simd_fitness(g, p), reps
+            )
+    out["strongest_peer_ms_per_generation"] = min(out["simd_float32_ms_50"], out["simd_float64_ms_50"])
+    out["strongest_peer_ms_per_generation_1000"] = min(
+        out["simd_float32_ms_1000"], out["simd_float64_ms_1000"]
+    )
+    pool = np.random.default_rng(0).uniform(0.1, 0.9, (64, 3))
+    cfg64 = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, precision="float64"))
+    f64 = np.asarray(wfjax.evaluate(pool, cfg64))
+    rel = np.abs(simd_peer.simd_fitness(pool, simd_peer.simd_params(cfg, np.float64)) - f64) / f64
+    out["simd_float64_median_rel_diff"] = float(np.median(rel))
+    out["simd_float64_max_rel_diff"] = float(np.max(rel))
+    return out
 
 
 def reference_check(cfg, quick):
@@ -253,7 +302,14 @@ def main(argv=None):
     )
     out["compilation_cache"] = compilation_cache_check()
 
-    # 4. The peers, and a check that they all compute the same simulation.
+    # 3b. wfjax at 1000 candidates, for the strongest peer's comparison.
+    big = dataclasses.replace(cfg, population=1000)
+    out["aca_ms_per_generation_1000"], _ = wfjax_generation_ms(big, max(3, repeats // 8), per_chunk=5)
+
+    # 4. The strongest peer (SIMD numba, default model), then the scalar peers.
+    out.update(strongest_peer(cfg, repeats))
+
+    # 4b. The scalar peers, and a check that they all compute the same simulation.
     gains = np.random.default_rng(1).uniform(0, 1, (cfg.population, 3))
     timings = {}
     for name, dtype in (("float64", np.float64), ("float32", np.float32)):
@@ -275,6 +331,10 @@ def main(argv=None):
 
     out.update(reference_check(peer_cfg, args.quick))
 
+    out["ratio_to_strongest_peer_50"] = out["aca_ms_per_generation"] / out["strongest_peer_ms_per_generation"]
+    out["ratio_to_strongest_peer_1000"] = (
+        out["aca_ms_per_generation_1000"] / out["strongest_peer_ms_per_generation_1000"]
+    )
     print(markdown(out))
     if args.json:
         args.json.write_text(json.dumps(out, indent=1))
@@ -292,6 +352,10 @@ def markdown(o) -> str:
     ]
     for label, key in (
         ("wfjax ACA (ask + evaluate + tell), default model", "aca_ms_per_generation"),
+        (
+            "numba SIMD (candidates on the vector axis), default model: the strongest peer",
+            "strongest_peer_ms_per_generation",
+        ),
         ("wfjax GA, default model", "ga_ms_per_generation"),
         ("wfjax ACA, the peers' model (Euler, ideal wheels)", "aca_ms_per_generation_peer_model"),
         ("numba, parallel, fastmath (best of float32/64), the peers' model", "numba_ms_per_generation"),
@@ -304,6 +368,12 @@ def markdown(o) -> str:
     t = o["time_to_target"]
     rows += [
         "",
+        f"At 1000 candidates x 800 steps: wfjax ACA {o['aca_ms_per_generation_1000']:.1f} ms, "
+        f"numba SIMD {o['strongest_peer_ms_per_generation_1000']:.1f} ms "
+        f"({o['ratio_to_strongest_peer_1000']:.1f}x; at 50: {o['ratio_to_strongest_peer_50']:.1f}x). "
+        "SIMD peer against wfjax in float64 on 64 random gain sets: "
+        f"median {o['simd_float64_median_rel_diff']:.1e}, max {o['simd_float64_max_rel_diff']:.1e}; "
+        f"CPU features: {o['numba_cpu_features']}.",
         f"Compile: ACA {o['aca_compile_s']:.2f} s, GA {o['ga_compile_s']:.2f} s; "
         f"numba first call {o['numba_float64_first_call_s']:.2f} s. Default `wfjax.tune()` "
         f"(300 generations) {o['tune_default_wall_s']:.2f} s wall, compile included; "

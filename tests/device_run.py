@@ -4,22 +4,29 @@ Usage: python device_run.py N
 """
 
 import json
+import os
 import sys
 
-import jax
+import wfjax
 
-jax.config.update("jax_num_cpu_devices", int(sys.argv[1]))
+if int(sys.argv[1]) > 1:  # through the public call, with wfjax's XLA CPU flags
+    assert wfjax.use_cpu_cores(int(sys.argv[1])) == int(sys.argv[1])
+# else: one device and XLA's default flags, so the comparison covers the flags too
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-import wfjax  # noqa: E402
-
 
 def run() -> dict:
     cfg = wfjax.TuneConfig(generations=12, chunk=6)
-    gains = np.random.default_rng(0).uniform(0, 1, (37, 3)).astype(np.float32)
-    out = {"devices": wfjax.device_count(), "evaluate": np.asarray(wfjax.evaluate(gains, cfg)).tolist()}
+    # 203 candidates: padded, and past the ~64 per device where XLA's YNNPACK fusion (off under
+    # wfjax's flags) takes over the ray-wall reduction
+    gains = np.random.default_rng(0).uniform(0, 1, (203, 3)).astype(np.float32)
+    out = {
+        "devices": wfjax.device_count(),
+        "ynn_fusion_off": "ynn_fusion_type" in os.environ.get("XLA_FLAGS", ""),
+        "evaluate": np.asarray(wfjax.evaluate(gains, cfg)).tolist(),
+    }
     out["single"] = float(wfjax.evaluate(gains[5], cfg)[0])
     for name in ("aca", "ga"):
         r = wfjax.tune(wfjax.TuneConfig(optimizer=name, generations=12, chunk=6, population=21))

@@ -25,6 +25,7 @@ def run_with_devices(count: int) -> dict:
 def test_identical_results_on_one_and_two_devices():
     one, two = run_with_devices(1), run_with_devices(2)
     assert (one.pop("devices"), two.pop("devices")) == (1, 2)
+    assert (one.pop("ynn_fusion_off"), two.pop("ynn_fusion_off")) == (False, True)  # XLA flags too
     assert one == two  # evaluate, tune (ACA, GA: gains, best and mean per generation), minimize
 
 

@@ -19,8 +19,27 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 AXIS = "candidates"
 
 
+# XLA's YNNPACK fusion takes over the (candidates, rays, walls) reduction once a device holds
+# more than about 64 candidates and made it 2-2.5x slower at 200-1000 candidates (measured,
+# README "Performance"); results are bit-identical with it off (tests/test_devices.py).
+CPU_FLAGS = ("--xla_cpu_experimental_ynn_fusion_type=",)
+
+
+def use_cpu_flags() -> None:
+    """Add ``CPU_FLAGS`` to ``XLA_FLAGS`` (each unless the user set that flag already).
+
+    Takes effect only before JAX initialises its backend (its first computation).
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    for flag in CPU_FLAGS:
+        if flag.split("=")[0] not in flags:
+            flags = f"{flags} {flag}".strip()
+    os.environ["XLA_FLAGS"] = flags
+
+
 def use_cpu_cores(count: int | None = None, warn: bool = True) -> int:
-    """Expose ``count`` CPU cores (default: all) as JAX host devices.
+    """Expose ``count`` CPU cores (default: all) as JAX host devices, and turn on the XLA CPU
+    flags that make the rollout faster (``use_cpu_flags``).
 
     Must run before JAX executes anything; afterwards it changes nothing (and warns,
     unless ``warn=False``).
@@ -30,6 +49,7 @@ def use_cpu_cores(count: int | None = None, warn: bool = True) -> int:
         The number of local devices JAX will use.
     """
     count = count or os.cpu_count() or 1
+    use_cpu_flags()
     try:
         jax.config.update("jax_num_cpu_devices", int(count))
     except RuntimeError:

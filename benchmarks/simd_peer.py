@@ -1,0 +1,215 @@
+"""The strongest compiled peer we can write: numba, candidates on the SIMD axis.
+
+Written the way ``vmap`` runs the rollout, and the way numba's best users write such kernels:
+candidates on the innermost loop (contiguous per-candidate state in one array, so the loops
+vectorise with no alias checks), float32 throughout when asked (every constant taken from a
+typed array, no float64 literal mixing in), branch-free per candidate (masks and ``min``/``max``
+instead of ``continue``), one division per ray-wall pair, ``fastmath``, ``cache=True``, and
+blocks of candidates spread over the cores with ``prange``. Wide vectors: set
+``NUMBA_CPU_FEATURES`` / ``NUMBA_CPU_NAME`` for the host (the benchmark does, and reports it).
+Its weak spot: numba from pip has no SVML here, so ``math.cos``/``math.sin`` stay scalar libm
+calls inside the candidate loop; a hand-written polynomial sincos (Cody-Waite reduction, Taylor
+to degree 16) was tried and ran slower (2.9 against 1.9 ms at 50 candidates, float32).
+
+It implements wfjax's default model (``integrator = "exact"``, motor lag, turn effort, one plant
+sub-step per control period, the ``mse`` objective, no sensor noise) and is checked against wfjax
+in float64 by the benchmark.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from wfjax.sim import plant_substeps, wall_arrays
+from wfjax.sim.robot import lag_coefficients, lag_nodes
+
+BLOCK = 64  # candidates per SIMD block (a multiple of the widest vector)
+# indices into the scalars array
+(
+    LOOP, X0, Y0, TH0, MAX_RANGE, SPEED, BASE, RADIUS, MAX_WHEEL, BODY2, SETPOINT, OUT_LIM, INT_LIM,
+    BLEND, DT, CRASH_COST, STALL_COST, TARGET, STEPS, DECAY, MEAN, EFFORT, TOL, ZERO, ONE, HALF, BIG,
+    EPS,
+) = range(28)  # fmt: skip
+
+
+def simd_params(cfg, dtype=np.float32) -> dict:
+    """Everything the kernel needs from a TuneConfig, as arrays of ``dtype``."""
+    r, s, c, m = cfg.robot, cfg.sensor, cfg.controller, cfg.simulation
+    if m.integrator != "exact" or r.motor_tau <= 0 or plant_substeps(r, m) != 1 or m.objective != "mse":
+        raise ValueError(
+            "the SIMD peer implements the default model: exact, lagging wheels, one sub-step, mse"
+        )
+    if s.noise_std > 0:
+        raise ValueError("the SIMD peer has no sensor noise")
+    geo = cfg.geometry
+    w = wall_arrays(geo)
+    worst_error = max(s.max_range - c.setpoint, c.setpoint)
+    decay, mean = lag_coefficients(r.motor_tau, m.dt)
+    scalars = np.zeros(28)
+    scalars[[LOOP, X0, Y0, TH0]] = [w["loop"], *geo.start]
+    scalars[[MAX_RANGE, SPEED, BASE, RADIUS, MAX_WHEEL]] = [
+        s.max_range,
+        r.speed,
+        r.wheel_base,
+        r.wheel_radius,
+        r.max_wheel_speed,
+    ]
+    scalars[[BODY2, SETPOINT, OUT_LIM, INT_LIM]] = [
+        r.body_radius**2,
+        c.setpoint,
+        c.output_limit,
+        c.integral_limit,
+    ]
+    scalars[[BLEND, DT, CRASH_COST, STALL_COST]] = [
+        m.dt / (c.derivative_filter + m.dt),
+        m.dt,
+        m.crash_weight * worst_error**2,
+        m.stall_weight * worst_error**2,
+    ]
+    scalars[[TARGET, STEPS, DECAY, MEAN, EFFORT]] = [
+        m.min_progress * r.speed * m.steps * m.dt,
+        m.steps,
+        decay,
+        mean,
+        m.effort_weight,
+    ]
+    scalars[[TOL, ZERO, ONE, HALF, BIG, EPS]] = [64 * np.finfo(dtype).eps, 0.0, 1.0, 0.5, 1e30, 1e-9]
+    walls = np.stack([w["start"][:, 0], w["start"][:, 1], w["vec"][:, 0], w["vec"][:, 1],
+                      1.0 / w["length"] ** 2, w["followed"], w["arc"], w["length"]])  # fmt: skip
+    angles = np.asarray(s.angles)
+    return {
+        "walls": walls.astype(dtype),  # (8, W)
+        "rays": np.stack([np.cos(angles), np.sin(angles)]).astype(dtype),  # (2, R)
+        "nodes": np.asarray(lag_nodes(r.motor_tau, m.dt)).T.astype(dtype),  # (4, 3)
+        "scalars": scalars.astype(dtype),
+    }
+
+
+def _kernel():
+    import numba
+
+    @numba.njit(parallel=True, fastmath=True, cache=True)
+    def run(gains, walls, rays, nodes, sc):
+        n = gains.shape[1]
+        blocks = (n + BLOCK - 1) // BLOCK
+        out = np.empty(n, dtype=gains.dtype)
+        num_walls, num_rays, steps = walls.shape[1], rays.shape[1], int(sc[STEPS])
+        zero, one, half, big = sc[ZERO], sc[ONE], sc[HALF], sc[BIG]
+        for b in numba.prange(blocks):
+            lo = b * BLOCK
+            m = min(BLOCK, n - lo)
+            # per-candidate state, one row per quantity: x y th wr wl I prev D alive arc progress cost
+            st = np.zeros((16, BLOCK), dtype=gains.dtype)
+            tmp = np.zeros((8, BLOCK), dtype=gains.dtype)
+            kp, ki, kd = gains[0, lo : lo + m], gains[1, lo : lo + m], gains[2, lo : lo + m]
+            for i in range(m):
+                st[0, i], st[1, i], st[2, i] = sc[X0], sc[Y0], sc[TH0]
+                st[3, i] = st[4, i] = sc[SPEED] / sc[RADIUS]
+                st[8, i] = one
+            for t in range(-1, steps):  # t = -1: the start pose's arc position and error
+                # nearest wall (all) and nearest followed wall's arc position
+                for i in range(m):
+                    tmp[0, i] = big
+                    tmp[1, i] = big
+                    tmp[2, i] = zero
+                for w in range(num_walls):
+                    ax, ay, sx, sy = walls[0, w], walls[1, w], walls[2, w], walls[3, w]
+                    inv, fol, arc0, length = walls[4, w], walls[5, w], walls[6, w], walls[7, w]
+                    for i in range(m):
+                        rx, ry = st[0, i] - ax, st[1, i] - ay
+                        u = min(max((rx * sx + ry * sy) * inv, zero), one)
+                        ex, ey = rx - u * sx, ry - u * sy
+                        d2 = ex * ex + ey * ey
+                        tmp[0, i] = min(tmp[0, i], d2)
+                        better = (fol > zero) & (d2 < tmp[1, i])
+                        tmp[1, i] = d2 if better else tmp[1, i]
+                        tmp[2, i] = arc0 + u * length if better else tmp[2, i]
+                for i in range(m):
+                    alive = (st[8, i] > zero) & (tmp[0, i] > sc[BODY2])
+                    delta = tmp[2, i] - st[9, i]
+                    loop = sc[LOOP]
+                    safe = loop if loop > zero else one
+                    wrapped = delta - safe * np.round(delta / safe)
+                    delta = wrapped if loop > zero else delta
+                    st[10, i] += delta if (alive and t >= 0) else zero
+                    st[9, i] = tmp[2, i]
+                    st[8, i] = one if (alive or t < 0) else zero
+                    tmp[3, i] = math.cos(st[2, i])
+                    tmp[4, i] = math.sin(st[2, i])
+                    tmp[5, i] = sc[MAX_RANGE]
+                for a in range(num_rays):
+                    rc, rs = rays[0, a], rays[1, a]
+                    for w in range(num_walls):
+                        ax, ay, sx, sy = walls[0, w], walls[1, w], walls[2, w], walls[3, w]
+                        for i in range(m):
+                            dx = tmp[3, i] * rc - tmp[4, i] * rs
+                            dy = tmp[4, i] * rc + tmp[3, i] * rs
+                            wx, wy = ax - st[0, i], ay - st[1, i]
+                            den = dx * sy - dy * sx
+                            ok = abs(den) >= sc[EPS]
+                            inv = one / (den if ok else one)
+                            tt = (wx * sy - wy * sx) * inv
+                            u = (wx * dy - wy * dx) * inv
+                            hit = ok & (tt >= zero) & (u >= -sc[TOL]) & (u <= one + sc[TOL])
+                            tmp[5, i] = min(tmp[5, i], tt if hit else big)
+                if t < 0:
+                    for i in range(m):
+                        st[6, i] = tmp[5, i] - sc[SETPOINT]
+                    continue
+                for i in range(m):
+                    alive = st[8, i] > zero
+                    error = tmp[5, i] - sc[SETPOINT]
+                    integral = min(max(st[5, i] + error * sc[DT], -sc[INT_LIM]), sc[INT_LIM])
+                    deriv = st[7, i] + sc[BLEND] * ((error - st[6, i]) / sc[DT] - st[7, i])
+                    u = min(max(kp[i] * error + ki[i] * integral + kd[i] * deriv, -sc[OUT_LIM]), sc[OUT_LIM])
+                    st[5, i], st[6, i], st[7, i] = integral, error, deriv
+                    half_turn = -u * sc[BASE] * half
+                    cr = min(max((sc[SPEED] + half_turn) / sc[RADIUS], -sc[MAX_WHEEL]), sc[MAX_WHEEL])
+                    cl = min(max((sc[SPEED] - half_turn) / sc[RADIUS], -sc[MAX_WHEEL]), sc[MAX_WHEEL])
+                    gr, gl = st[3, i] - cr, st[4, i] - cl
+                    live = one if alive else zero
+                    v_c = live * half * sc[RADIUS] * (cr + cl)
+                    w_c = live * sc[RADIUS] * (cr - cl) / sc[BASE]
+                    v_g = live * half * sc[RADIUS] * (gr + gl)
+                    w_g = live * sc[RADIUS] * (gr - gl) / sc[BASE]
+                    th = st[2, i]
+                    dxs = zero
+                    dys = zero
+                    for q in range(3):
+                        heading = th + w_c * nodes[0, q] + w_g * nodes[3, q]
+                        speed = nodes[1, q] * (v_c + v_g * nodes[2, q])
+                        dxs += speed * math.cos(heading)
+                        dys += speed * math.sin(heading)
+                    st[0, i] += sc[DT] * dxs
+                    st[1, i] += sc[DT] * dys
+                    st[2, i] = th + (w_c + w_g * sc[MEAN]) * sc[DT]
+                    st[3, i] = cr + gr * sc[DECAY] if alive else st[3, i]
+                    st[4, i] = cl + gl * sc[DECAY] if alive else st[4, i]
+                    st[11, i] += (error * error + sc[EFFORT] * u * u) if alive else sc[CRASH_COST]
+            for i in range(m):
+                target = sc[TARGET]
+                shortfall = min(max(one - st[10, i] / target, zero), one) if target > zero else zero
+                out[lo + i] = st[11, i] / sc[STEPS] + sc[STALL_COST] * shortfall
+        return out
+
+    return run
+
+
+_KERNEL = None
+
+
+def simd_fitness(gains: np.ndarray, params: dict) -> np.ndarray:
+    """(N, 3) gains -> (N,) fitness with the SIMD kernel (dtype follows ``params``)."""
+    global _KERNEL
+    if _KERNEL is None:
+        _KERNEL = _kernel()
+    dtype = params["scalars"].dtype
+    return _KERNEL(
+        np.ascontiguousarray(np.asarray(gains, dtype).T),
+        params["walls"],
+        params["rays"],
+        params["nodes"],
+        params["scalars"],
+    )
