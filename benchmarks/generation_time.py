@@ -218,7 +218,7 @@ def fitness_path_temp_bytes(cfg, population=50, record=False):
 
 
 def scaling(cfg, quick, repeats):
-    pops = [50, 200, 800, 3200] if quick else [50, 100, 200, 400, 800, 1600, 3200]
+    pops = [50, 200, 800, 3200] if quick else [50, 100, 200, 400, 800, 1600, 3200, 5000]
     steps = [200, 800, 3200] if quick else [200, 400, 800, 1600, 3200]
     sides = [4, 16, 64] if quick else [4, 8, 16, 32, 64]
     table = {"population": [], "steps": [], "walls": []}

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -16,8 +17,12 @@ HELPER = Path(__file__).with_name("device_run.py")
 
 
 def run_with_devices(count: int) -> dict:
+    # XLA's default flags in the child (use_cpu_cores in this process may have set wfjax's).
+    env = dict(os.environ)
+    flags = [f for f in env.get("XLA_FLAGS", "").split() if f not in wfjax.devices.CPU_FLAGS]
+    env["XLA_FLAGS"] = " ".join(flags)
     proc = subprocess.run(
-        [sys.executable, str(HELPER), str(count)], capture_output=True, text=True, check=True
+        [sys.executable, str(HELPER), str(count)], capture_output=True, text=True, check=True, env=env
     )
     return json.loads(proc.stdout)
 

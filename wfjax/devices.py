@@ -26,7 +26,8 @@ CPU_FLAGS = ("--xla_cpu_experimental_ynn_fusion_type=",)
 
 
 def use_cpu_flags() -> None:
-    """Add ``CPU_FLAGS`` to ``XLA_FLAGS`` (each unless the user set that flag already).
+    """Add ``CPU_FLAGS`` to the ``XLA_FLAGS`` environment variable (each unless the user set
+    that flag already), which child processes inherit.
 
     Takes effect only before JAX initialises its backend (its first computation).
     """
