@@ -274,7 +274,7 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
     with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
         # Compile the final scoring programs on the other core while the run compiles and runs;
         # its result (or its exception) is collected below.
-        warm_up = pool.submit(_final_scores, shapes, cfg)
+        warm_up = pool.submit(_final_scores, shapes, cfg, True)
         with objective.precision_scope(cfg):
             obj, args = objective.from_config(cfg)
             carry, histories, timing = driver.run(configs, obj, args, progress)
@@ -295,17 +295,17 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
     return results
 
 
-def _final_scores(gains, cfg):
+def _final_scores(gains, cfg, warm_up: bool = False):
     """Of the final (S, 3) gains: the nominal Summary, the objective's fitness, the fitness of
     each one's perturbed draws (S, DRAWS) (one call with the gains themselves) and the nominal
-    Trajectories."""
+    Trajectories (only the first with ``warm_up``, which just compiles the programs)."""
     draws = diagnostics.perturbed_gains(gains).reshape(-1, 3)
     batch = np.concatenate([gains, draws])
     summaries = summarize(batch, cfg)
     fitness = evaluate(batch, cfg) if cfg.robust.samples else summaries.fitness
     n = gains.shape[0]
     summaries = jax.tree_util.tree_map(lambda a: a[:n], summaries)
-    trajectories = [simulate(g, cfg) for g in gains]
+    trajectories = [simulate(g, cfg) for g in (gains[:1] if warm_up else gains)]
     return summaries, fitness[:n], fitness[n:].reshape(n, -1), trajectories
 
 
