@@ -115,6 +115,9 @@ def strongest_peer(cfg, repeats):
             out[f"simd_{name}_ms_{n}"] = median_ms(
                 lambda p=params, g=gains: simd_peer.simd_fitness(g, p), reps
             )
+    gains = np.random.default_rng(1).uniform(0, 1, (cfg.population, 3))
+    params64 = simd_peer.simd_params(cfg, np.float64)
+    out["numpy_default_ms_per_generation"] = median_ms(lambda: simd_peer.numpy_fitness(gains, params64), 3)
     out["strongest_peer_ms_per_generation"] = min(out["simd_float32_ms_50"], out["simd_float64_ms_50"])
     out["strongest_peer_ms_per_generation_1000"] = min(
         out["simd_float32_ms_1000"], out["simd_float64_ms_1000"]
@@ -122,9 +125,11 @@ def strongest_peer(cfg, repeats):
     pool = np.random.default_rng(0).uniform(0.1, 0.9, (64, 3))
     cfg64 = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, precision="float64"))
     f64 = np.asarray(wfjax.evaluate(pool, cfg64))
-    rel = np.abs(simd_peer.simd_fitness(pool, simd_peer.simd_params(cfg, np.float64)) - f64) / f64
+    rel = np.abs(simd_peer.simd_fitness(pool, params64) - f64) / f64
     out["simd_float64_median_rel_diff"] = float(np.median(rel))
     out["simd_float64_max_rel_diff"] = float(np.max(rel))
+    rel = np.abs(simd_peer.numpy_fitness(pool, params64) - f64) / f64
+    out["numpy_default_median_rel_diff"] = float(np.median(rel))
     return out
 
 
@@ -359,7 +364,8 @@ def markdown(o) -> str:
         ("wfjax GA, default model", "ga_ms_per_generation"),
         ("wfjax ACA, the peers' model (Euler, ideal wheels)", "aca_ms_per_generation_peer_model"),
         ("numba, parallel, fastmath (best of float32/64), the peers' model", "numba_ms_per_generation"),
-        ("NumPy, vectorised over candidates", "numpy_ms_per_generation"),
+        ("NumPy, vectorised over candidates, default model", "numpy_default_ms_per_generation"),
+        ("NumPy, vectorised over candidates, the scalar peers' model", "numpy_ms_per_generation"),
         ("Python, one candidate at a time", "python_ms_per_generation"),
         ("paper, ACA (MATLAB)", "paper_aca_ms_per_generation"),
         ("paper, GA (MATLAB)", "paper_ga_ms_per_generation"),

@@ -19,15 +19,11 @@ from wfjax.sim import wall_arrays
 
 
 def peer_model(cfg):
-    """``cfg`` with the model the peers implement: the first round's forward-Euler step, ideal
-    wheels and the plain objective (no turn effort)."""
-    import dataclasses
+    """``cfg`` with the model the scalar peers implement: the first round's forward-Euler step,
+    ideal wheels and the plain objective (no turn effort)."""
+    from wfjax.report.reproduce import first_round_model
 
-    return dataclasses.replace(
-        cfg,
-        robot=dataclasses.replace(cfg.robot, motor_tau=0.0),
-        simulation=dataclasses.replace(cfg.simulation, integrator="euler", effort_weight=0.0),
-    )
+    return first_round_model(cfg)
 
 
 def flat_params(cfg, dtype=np.float64) -> dict:

@@ -213,3 +213,73 @@ def simd_fitness(gains: np.ndarray, params: dict) -> np.ndarray:
         params["nodes"],
         params["scalars"],
     )
+
+
+def numpy_fitness(gains: np.ndarray, params: dict) -> np.ndarray:
+    """The default model vectorised over candidates with NumPy (what a NumPy user would write):
+    (N, 3) gains -> (N,) fitness, the same parameters as ``simd_fitness``."""
+    sc = params["scalars"].astype(np.float64)
+    walls, rays, nodes = (params[k].astype(np.float64) for k in ("walls", "rays", "nodes"))
+    g = np.asarray(gains, np.float64)
+    n = g.shape[0]
+    ax, ay, sx, sy, inv, followed, arc0, length = walls
+    rc, rs = rays
+    steps, dt = int(sc[STEPS]), sc[DT]
+
+    def nearest(x, y):
+        rx, ry = x[:, None] - ax, y[:, None] - ay
+        u = np.clip((rx * sx + ry * sy) * inv, 0.0, 1.0)
+        d2 = (rx - u * sx) ** 2 + (ry - u * sy) ** 2
+        k = np.argmin(np.where(followed > 0, d2, np.inf), axis=1)
+        return d2.min(axis=1), arc0[k] + u[np.arange(n), k] * length[k]
+
+    def sense(x, y, th):
+        ch, sh = np.cos(th)[:, None, None], np.sin(th)[:, None, None]
+        dx, dy = ch * rc[:, None] - sh * rs[:, None], sh * rc[:, None] + ch * rs[:, None]  # (N, R, 1)
+        wx, wy = (ax - x[:, None])[:, None, :], (ay - y[:, None])[:, None, :]  # (N, 1, W)
+        den = dx * sy - dy * sx
+        ok = np.abs(den) >= sc[EPS]
+        safe = np.where(ok, den, 1.0)
+        t, u = (wx * sy - wy * sx) / safe, (wx * dy - wy * dx) / safe
+        hit = ok & (t >= 0) & (u >= -sc[TOL]) & (u <= 1 + sc[TOL])
+        return np.minimum(np.where(hit, t, np.inf).min(axis=(1, 2)), sc[MAX_RANGE])
+
+    x, y, th = np.full(n, sc[X0]), np.full(n, sc[Y0]), np.full(n, sc[TH0])
+    wheels = np.full((2, n), sc[SPEED] / sc[RADIUS])
+    prev = sense(x, y, th) - sc[SETPOINT]
+    _, arc = nearest(x, y)
+    integral, deriv, progress, cost = (np.zeros(n) for _ in range(4))
+    alive = np.ones(n, bool)
+    loop = sc[LOOP]
+    for _ in range(steps):
+        d2, new_arc = nearest(x, y)
+        alive &= d2 > sc[BODY2]
+        delta = new_arc - arc
+        if loop > 0:
+            delta -= loop * np.round(delta / loop)
+        progress += np.where(alive, delta, 0.0)
+        arc = new_arc
+        error = sense(x, y, th) - sc[SETPOINT]
+        integral = np.clip(integral + error * dt, -sc[INT_LIM], sc[INT_LIM])
+        deriv += sc[BLEND] * ((error - prev) / dt - deriv)
+        prev = error
+        u = np.clip(g[:, 0] * error + g[:, 1] * integral + g[:, 2] * deriv, -sc[OUT_LIM], sc[OUT_LIM])
+        half_turn = -u * sc[BASE] / 2
+        command = np.clip(np.stack([sc[SPEED] + half_turn, sc[SPEED] - half_turn]) / sc[RADIUS],
+                          -sc[MAX_WHEEL], sc[MAX_WHEEL])  # fmt: skip
+        gap = wheels - command
+        live = alive.astype(float)
+        v_c, w_c = (
+            live * sc[RADIUS] * command.sum(0) / 2,
+            live * sc[RADIUS] * (command[0] - command[1]) / sc[BASE],
+        )
+        v_g, w_g = live * sc[RADIUS] * gap.sum(0) / 2, live * sc[RADIUS] * (gap[0] - gap[1]) / sc[BASE]
+        heading = th + w_c * nodes[0][:, None] + w_g * nodes[3][:, None]  # (3 nodes, N)
+        speed = nodes[1][:, None] * (v_c + v_g * nodes[2][:, None])
+        x, y = x + dt * (speed * np.cos(heading)).sum(0), y + dt * (speed * np.sin(heading)).sum(0)
+        th = th + (w_c + w_g * sc[MEAN]) * dt
+        wheels = np.where(alive, command + gap * sc[DECAY], wheels)
+        cost += np.where(alive, error**2 + sc[EFFORT] * u**2, sc[CRASH_COST])
+    target = sc[TARGET]
+    shortfall = np.clip(1.0 - progress / target, 0.0, 1.0) if target > 0 else 0.0
+    return cost / steps + sc[STALL_COST] * shortfall

@@ -70,6 +70,7 @@ def test_reproduce_writes_a_report(tmp_path, capsys):
     assert f"Made by `wfjax reproduce --seeds 3 --generations 12 --out {tmp_path}`" in report
     for claim in ("final fitness", "stabilises", "corners", "time per generation"):
         assert claim in report
+    assert "## The same claims under the first round's model" in report
     for name in _reproduce.REPORT_FILES:
         assert (tmp_path / name).stat().st_size > 0
     assert "holds" in out or "fails" in out

@@ -53,11 +53,23 @@ def _per_seed(results, cfg):
     return rows
 
 
+def first_round_model(cfg: TuneConfig) -> TuneConfig:
+    """``cfg`` with the first round's model and objective: forward Euler (the paper's eq. 2 as
+    printed), ideal wheels, the plain objective (no turn effort)."""
+    return dataclasses.replace(
+        cfg,
+        robot=dataclasses.replace(cfg.robot, motor_tau=0.0),
+        simulation=dataclasses.replace(cfg.simulation, integrator="euler", effort_weight=0.0),
+    )
+
+
 def reproduce(seeds: int = 30, generations: int = 300, cfg: TuneConfig | None = None, progress=None) -> dict:
-    """Run the ACA and the GA on seeds 0..seeds-1 and measure each of the paper's claims.
+    """Run the ACA and the GA on seeds 0..seeds-1 and measure each of the paper's claims, on
+    ``cfg``'s model and (unless ``cfg`` is it already) on the first round's Euler model.
 
     Returns:
-        dict with per-seed rows, histories and a ``claims`` list (one dict per claim).
+        dict with per-seed rows, histories and a ``claims`` list (one dict per claim); under
+        ``first_round`` the same rows and claims (timing excluded) on the first round's model.
     """
     cfg = dataclasses.replace(TuneConfig() if cfg is None else cfg, generations=generations)
     seed_list = list(range(seeds))
@@ -77,6 +89,14 @@ def reproduce(seeds: int = 30, generations: int = 300, cfg: TuneConfig | None = 
         }
         out[name]["results"] = results
     out["claims"] = _claims(out)
+    euler = first_round_model(cfg)
+    if euler != cfg:
+        first = {}
+        for name in ("aca", "ga"):
+            results = api.tune_seeds(dataclasses.replace(euler, optimizer=name), seed_list, progress)
+            first[name] = {"rows": _per_seed(results, euler)}
+        first["claims"] = _claims(first, timing=False)
+        out["first_round"] = first
     return out
 
 
@@ -84,7 +104,7 @@ def _column(out, name, key):
     return np.array([row[key] for row in out[name]["rows"]], dtype=np.float64)
 
 
-def _claims(out) -> list[dict]:
+def _claims(out, timing: bool = True) -> list[dict]:
     claims = []
 
     def compare(claim, key, paper, holds_if, unit=""):
@@ -143,6 +163,8 @@ def _claims(out) -> list[dict]:
         lambda a, g, t: a < g and t.p < significant,
         "rad/s",
     )
+    if not timing:
+        return claims
     aca_ms, ga_ms = out["aca"]["ms_per_generation"], out["ga"]["ms_per_generation"]
     claims.append(
         {
@@ -237,6 +259,22 @@ def write_report(out: dict, folder, command: str) -> None:
         "median of 5 runs of one colony); the paper reports 11.2x. Scoring the 50 robots dominates both, so",
         "the paper's gap says more about its implementation than about the algorithms.",
     ]
+    if "first_round" in out:
+        lines += [
+            "",
+            "## The same claims under the first round's model",
+            "",
+            "Forward Euler (eq. 2 as printed), ideal wheels and the paper's plain MSE, the same seeds and",
+            "settings: how much of each verdict belongs to the model rather than to the optimisers.",
+            "",
+            "| claim | ACA | GA | p | holds? | holds on the default model? |",
+            "|---|---|---|---:|---|---|",
+        ]
+        for c, default in zip(out["first_round"]["claims"], out["claims"], strict=False):
+            lines.append(
+                f"| {c['claim']} | {_fmt(c['aca'], c['unit'])} | {_fmt(c['ga'], c['unit'])} | "
+                f"{c['p']:.2g} | {'yes' if c['holds'] else 'no'} | {'yes' if default['holds'] else 'no'} |"
+            )
     lines += [
         "",
         "## Beyond the paper: ACOR, the continuous ant colony, with the same evaluations",
