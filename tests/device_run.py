@@ -9,9 +9,7 @@ import sys
 
 import wfjax
 
-if int(sys.argv[1]) > 1:  # through the public call, with wfjax's XLA CPU flags
-    assert wfjax.use_cpu_cores(int(sys.argv[1])) == int(sys.argv[1])
-# else: one device and XLA's default flags, so the comparison covers the flags too
+assert wfjax.use_cpu_cores(int(sys.argv[1])) == int(sys.argv[1])
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
@@ -20,7 +18,7 @@ import numpy as np  # noqa: E402
 def run() -> dict:
     cfg = wfjax.TuneConfig(generations=12, chunk=6)
     # 203 candidates: padded, and past the ~64 per device where XLA's YNNPACK fusion (off under
-    # wfjax's flags) takes over the ray-wall reduction
+    # wfjax's flags) would take over the ray-wall reduction
     gains = np.random.default_rng(0).uniform(0, 1, (203, 3)).astype(np.float32)
     out = {
         "devices": wfjax.device_count(),

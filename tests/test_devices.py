@@ -2,7 +2,6 @@
 
 import dataclasses
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -17,12 +16,8 @@ HELPER = Path(__file__).with_name("device_run.py")
 
 
 def run_with_devices(count: int) -> dict:
-    # XLA's default flags in the child (use_cpu_cores in this process may have set wfjax's).
-    env = dict(os.environ)
-    flags = [f for f in env.get("XLA_FLAGS", "").split() if f not in wfjax.devices.CPU_FLAGS]
-    env["XLA_FLAGS"] = " ".join(flags)
     proc = subprocess.run(
-        [sys.executable, str(HELPER), str(count)], capture_output=True, text=True, check=True, env=env
+        [sys.executable, str(HELPER), str(count)], capture_output=True, text=True, check=True
     )
     return json.loads(proc.stdout)
 
@@ -30,7 +25,7 @@ def run_with_devices(count: int) -> dict:
 def test_identical_results_on_one_and_two_devices():
     one, two = run_with_devices(1), run_with_devices(2)
     assert (one.pop("devices"), two.pop("devices")) == (1, 2)
-    assert (one.pop("ynn_fusion_off"), two.pop("ynn_fusion_off")) == (False, True)  # XLA flags too
+    assert (one.pop("ynn_fusion_off"), two.pop("ynn_fusion_off")) == (True, True)  # set by import
     assert one == two  # evaluate, tune (ACA, GA: gains, best and mean per generation), minimize
 
 
@@ -80,3 +75,23 @@ def test_tune_many_rejects_configs_that_differ_elsewhere():
         wfjax.tune_many([base, dataclasses.replace(base, population=20)])
     with pytest.raises(ValueError, match=r"configs=\[\] is invalid"):
         wfjax.tune_many([])
+
+
+def test_a_colony_does_not_depend_on_how_many_share_the_call():
+    # 24 colonies x 50 ants: 1200 candidates per call, far past the batch size at which XLA's
+    # YNNPACK fusion would reorder reductions (wfjax turns it off); with it on, seeds 3 and 5
+    # of such a batch ended elsewhere than alone.
+    cfg = wfjax.TuneConfig(generations=120, chunk=60)
+    together = wfjax.tune_seeds(cfg, range(24))
+    for seed in (3, 5):
+        alone = wfjax.tune(dataclasses.replace(cfg, seed=seed))
+        assert alone.gains == together[seed].gains, seed
+        chex.assert_trees_all_equal(alone.history, together[seed].history)
+
+
+def test_importing_wfjax_after_jax_started_warns_about_the_flags():
+    code = "import jax.numpy as jnp; jnp.ones(1).block_until_ready(); import wfjax"
+    env = {k: v for k, v in __import__("os").environ.items() if k != "XLA_FLAGS"}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
+    assert "JAX started before wfjax was imported" in proc.stderr
+    assert "import wfjax before using JAX" in proc.stderr

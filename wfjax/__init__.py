@@ -4,6 +4,10 @@ Data flows config -> sim (the traceable core) -> objective -> optimizers -> driv
 ``wfjax.api`` holds the entry points re-exported here.
 """
 
+from wfjax import devices as _devices
+
+_devices.use_cpu_flags()  # before JAX starts its backend: see wfjax.devices.CPU_FLAGS
+
 from wfjax.api import (
     Trajectory,
     evaluate,

@@ -19,18 +19,33 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 AXIS = "candidates"
 
 
-# XLA's YNNPACK fusion takes over the (candidates, rays, walls) reduction once a device holds
-# more than about 64 candidates and made it 2-2.5x slower at 200-1000 candidates (measured,
-# README "Performance"); results are bit-identical with it off (tests/test_devices.py).
+# XLA's YNNPACK fusion takes over reductions once a device holds more than about 64
+# candidates: it made the (candidates, rays, walls) reduction 2-2.5x slower at 200-1000
+# candidates, and it made a colony's result depend on how many colonies share the call (its
+# reductions round differently by batch size). wfjax turns it off when it is imported.
 CPU_FLAGS = ("--xla_cpu_experimental_ynn_fusion_type=",)
 
 
 def use_cpu_flags() -> None:
     """Add ``CPU_FLAGS`` to the ``XLA_FLAGS`` environment variable (each unless the user set
-    that flag already), which child processes inherit.
+    that flag already), which child processes inherit. ``import wfjax`` calls it.
 
-    Takes effect only before JAX initialises its backend (its first computation).
+    Takes effect only before JAX initialises its backend (its first computation); warns if
+    that has happened already.
     """
+    try:
+        from jax._src import xla_bridge
+
+        started = xla_bridge.backends_are_initialized()
+    except (ImportError, AttributeError):
+        started = False
+    if started and not all(f.split("=")[0] in os.environ.get("XLA_FLAGS", "") for f in CPU_FLAGS):
+        warnings.warn(
+            "wfjax: JAX started before wfjax was imported, so XLA runs without wfjax's CPU flags "
+            f"{CPU_FLAGS}: large batches are slower and a colony's result may depend on how many "
+            "colonies share the call; import wfjax before using JAX",
+            stacklevel=3,
+        )
     flags = os.environ.get("XLA_FLAGS", "")
     for flag in CPU_FLAGS:
         if flag.split("=")[0] not in flags:
@@ -39,8 +54,8 @@ def use_cpu_flags() -> None:
 
 
 def use_cpu_cores(count: int | None = None, warn: bool = True) -> int:
-    """Expose ``count`` CPU cores (default: all) as JAX host devices, and turn on the XLA CPU
-    flags that make the rollout faster (``use_cpu_flags``).
+    """Expose ``count`` CPU cores (default: all) as JAX host devices (and make sure wfjax's XLA
+    CPU flags are set: ``use_cpu_flags``).
 
     Must run before JAX executes anything; afterwards it changes nothing (and warns,
     unless ``warn=False``).
