@@ -19,9 +19,11 @@ PINNED = {
 }
 SHORT_PINNED = {  # 30 generations, chunk 10
     "ga": ((0.9995400309562683, 0.05662999674677849, 0.6469500064849854), 1.8975619077682495),
-    # Re-pinned after the watertight-ray fix (a ray through a shared vertex used to miss both
-    # walls); it moved this chaotic 30-generation ACOR run, not the ACA or GA runs.
-    "acor": ((0.9968903064727783, 0.12169201672077179, 0.6480802893638611), 1.9741219282150269),
+    # Re-pinned twice: after the watertight-ray fix (a ray through a shared vertex used to miss
+    # both walls), and after XLA's YNNPACK fusion was turned off at import (it rounded ACOR's
+    # archive reductions differently); each moved this chaotic 30-generation ACOR run, not the
+    # ACA or GA runs.
+    "acor": ((0.9987999200820923, 0.08647315204143524, 0.6484085321426392), 1.9800658226013184),
 }
 
 
