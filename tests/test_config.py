@@ -47,6 +47,20 @@ BAD_FIELDS = [
     (wfjax.SimulationConfig, "stall_weight", -1.0, "simulation.stall_weight=-1.0"),
     (wfjax.SimulationConfig, "min_progress", 1.5, "simulation.min_progress=1.5"),
     (wfjax.SimulationConfig, "precision", "float16", "simulation.precision='float16'"),
+    (
+        wfjax.SimulationConfig,
+        "integrator",
+        "rk4",
+        r"simulation.integrator='rk4' is invalid: must be one of \('exact', 'euler'\)",
+    ),
+    (wfjax.SimulationConfig, "substeps", 0, "simulation.substeps=0 is invalid: must be an integer >= 1"),
+    (wfjax.SimulationConfig, "effort_weight", -1.0, "simulation.effort_weight=-1.0 is invalid"),
+    (
+        wfjax.RobotConfig,
+        "motor_tau",
+        -0.01,
+        r"robot.motor_tau=-0.01 is invalid: must be a finite number in \[0.0",
+    ),
     (wfjax.EncodingConfig, "preset", "paper", "encoding.preset='paper'"),
     (wfjax.EncodingConfig, "digits", 0, "encoding.digits=0"),
     (

@@ -127,3 +127,5 @@ def test_chain_checks_its_stages():
         wfjax.TuneConfig(optimizer="ga+aca")
     with pytest.raises(ValueError, match=r"optimizer='aca\+pso' is invalid"):
         wfjax.TuneConfig(optimizer="aca+pso")
+    with pytest.raises(ValueError, match=r"optimizer='aca\+adam' is a chain: make each stage"):
+        optimizers.make(wfjax.TuneConfig(optimizer="aca+adam"))
