@@ -14,6 +14,8 @@ assert wfjax.use_cpu_cores(int(sys.argv[1])) == int(sys.argv[1])
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from wfjax import objective  # noqa: E402
+
 
 def run() -> dict:
     cfg = wfjax.TuneConfig(generations=12, chunk=6)
@@ -26,8 +28,11 @@ def run() -> dict:
         "evaluate": np.asarray(wfjax.evaluate(gains, cfg)).tolist(),
     }
     out["single"] = float(wfjax.evaluate(gains[5], cfg)[0])
-    for name in ("aca", "ga"):
-        r = wfjax.tune(wfjax.TuneConfig(optimizer=name, generations=12, chunk=6, population=21))
+    out["small_batch"] = np.asarray(wfjax.evaluate(gains[:20], cfg)).tolist()  # below CROSSOVER
+    out["placement"] = [objective.nominal(cfg, batch=n)[0].devices for n in (20, 203)]
+    # population 21: one device (below the crossover) on both; ACA at 40: split on two
+    for name, population in (("aca", 21), ("ga", 21), ("aca_40", 40)):
+        r = wfjax.tune(wfjax.TuneConfig(optimizer=name[:3], generations=12, chunk=6, population=population))
         out[name] = {
             "gains": list(r.gains),
             "best": r.history.best_fitness.tolist(),

@@ -26,6 +26,8 @@ def test_identical_results_on_one_and_two_devices():
     one, two = run_with_devices(1), run_with_devices(2)
     assert (one.pop("devices"), two.pop("devices")) == (1, 2)
     assert (one.pop("ynn_fusion_off"), two.pop("ynn_fusion_off")) == (True, True)  # set by import
+    # a batch below devices.CROSSOVER runs on one device; a larger one is split over all
+    assert (one.pop("placement"), two.pop("placement")) == ([1, 1], [1, 2])
     assert one == two  # evaluate, tune (ACA, GA: gains, best and mean per generation), minimize
 
 

@@ -57,8 +57,9 @@ class Trajectory(NamedTuple):
 def _score(cfg: TuneConfig, gains, key, compute, nominal: bool = False):
     """Run ``compute(objective, args, batch)`` on a (N, 3) batch in the configured precision."""
     with objective.precision_scope(cfg):
-        built = objective.nominal(cfg, key) if nominal else objective.from_config(cfg, key)
         batch = objective.as_gain_batch(gains, cfg.simulation.precision)
+        n = batch.shape[0]
+        built = objective.nominal(cfg, key, n) if nominal else objective.from_config(cfg, key, n)
         return jax.device_get(compute(*built, batch))
 
 
@@ -180,7 +181,7 @@ def minimize_seeds(
 ) -> list[TuneResult]:
     """``minimize`` for many seeds at once: all colonies in one compiled program."""
     seeds = _check_seeds(seeds)
-    obj, args = objective.from_function(fn)
+    obj, args = objective.from_function(fn, batch=len(seeds) * cfg.population)
     configs = [dataclasses.replace(cfg, seed=seed) for seed in seeds]
     carry, histories, timing = driver.run(configs, obj, args, progress)
     best = np.asarray(carry.best_gains)
@@ -276,7 +277,7 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
         # its result (or its exception) is collected below.
         warm_up = pool.submit(_final_scores, shapes, cfg, True)
         with objective.precision_scope(cfg):
-            obj, args = objective.from_config(cfg)
+            obj, args = objective.from_config(cfg, batch=len(configs) * cfg.population)
             carry, histories, timing = driver.run(configs, obj, args, progress)
         warm_up.result()
     best_gains = np.asarray(carry.best_gains)

@@ -81,11 +81,30 @@ def device_count() -> int:
     return jax.local_device_count()
 
 
-def padded_size(n: int) -> int:
-    """Smallest multiple of (2 x devices) >= n: every device gets the same number of
-    candidates, and never a batch of one (XLA compiles that as scalar code, whose last-bit
-    rounding differs from the vectorised code used for larger batches)."""
-    quantum = 2 * device_count()
+# Below this many candidates a call runs on one device: splitting it costs more in padding,
+# collectives and compile time than the second core saves (the ACA per generation at 20
+# candidates: 2.1 ms on one device, 3.9 ms on two; at 50: 4.5 vs 3.9 ms; 2-core Xeon).
+CROSSOVER = 32
+
+
+def batch_devices(n: int) -> int:
+    """How many devices a batch of ``n`` candidates is split over: one below ``CROSSOVER``,
+    every local device from it on. Results do not depend on it (each candidate is computed
+    on its own; tests/test_devices.py)."""
+    return 1 if n < CROSSOVER else device_count()
+
+
+def _used(count: int | None) -> list:
+    devices = jax.local_devices()
+    return devices if count is None else devices[: max(1, count)]
+
+
+def padded_size(n: int, count: int | None = None) -> int:
+    """Smallest multiple of (2 x devices) >= n, over ``count`` devices (default all): every
+    device gets the same number of candidates, and never a batch of one (XLA compiles that
+    as scalar code, whose last-bit rounding differs from the vectorised code used for larger
+    batches)."""
+    quantum = 2 * len(_used(count))
     return -(-n // quantum) * quantum
 
 
@@ -97,19 +116,45 @@ def pad_candidates(x: jax.Array, n_padded: int) -> jax.Array:
     return jnp.concatenate([x, jnp.broadcast_to(x[-1:], (n_padded - n, *x.shape[1:]))])
 
 
-def replicate(tree):
-    """Place a pytree of arrays on every local device (once), so that compiled calls that
-    take it do not copy it between devices on every call."""
-    devices = jax.local_devices()
+def replicate(tree, count: int | None = None):
+    """Place a pytree of arrays on ``count`` local devices (default all; one: the first), once,
+    so that compiled calls that take it do not copy it between devices on every call."""
+    devices = _used(count)
     if len(devices) == 1:
-        return tree
+        return jax.device_put(tree, devices[0]) if count is not None else tree
     sharding = NamedSharding(Mesh(np.asarray(devices), (AXIS,)), PartitionSpec())
     return jax.device_put(tree, sharding)
 
 
-def shard_candidates(x: jax.Array) -> jax.Array:
-    """Constrain the leading (candidate) axis to be split over all local devices."""
-    devices = jax.local_devices()
+def map_candidates(fn, gains: jax.Array, args, count: int | None = None):
+    """``fn(gains, args)`` with the (padded) candidate axis split over ``count`` local devices
+    (default all): each device runs ``fn`` on its block (``jax.shard_map``; ``args``
+    replicated), and the per-candidate results are gathered back, replicated, in one
+    collective. What comes before and after (the optimiser's ask and tell) then runs whole on
+    every device, with no collectives of its own (left to the partitioner, the ACA's tell
+    needed ten per generation).
+
+    Args:
+        fn: ``(gains (M, ...), args) -> pytree of (M, ...) arrays``, candidates independent.
+        gains: (N, ...) with N a multiple of the device count (``padded_size``).
+    """
+    devices = _used(count)
+    if len(devices) == 1:
+        return fn(gains, args)
+    mesh = Mesh(np.asarray(devices), (AXIS,))
+    spec = PartitionSpec(AXIS)
+    # check_vma off: the rollout's scan starts from replicated constants (the start pose)
+    split = jax.shard_map(fn, mesh=mesh, in_specs=(spec, PartitionSpec()), out_specs=spec, check_vma=False)
+    replicated = NamedSharding(mesh, PartitionSpec())
+    # Whole on every device going in (each takes its block locally) and coming out.
+    out = split(jax.lax.with_sharding_constraint(gains, replicated), args)
+    return jax.tree_util.tree_map(lambda a: jax.lax.with_sharding_constraint(a, replicated), out)
+
+
+def shard_candidates(x: jax.Array, count: int | None = None) -> jax.Array:
+    """Constrain the leading (candidate) axis to be split over ``count`` local devices
+    (default all)."""
+    devices = _used(count)
     if len(devices) == 1:
         return x
     mesh = Mesh(np.asarray(devices), (AXIS,))

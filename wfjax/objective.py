@@ -46,6 +46,8 @@ class Objective(NamedTuple):
         static: the rollout's RolloutStatic (nominal, robust).
         aggregate, cvar_alpha: how scenarios are combined (robust).
         fn: the user's batched function (user).
+        devices: how many devices the args are placed on and the candidates split over
+            (``wfjax.devices.batch_devices`` of the batch it was built for); 0: all.
     """
 
     kind: str
@@ -53,19 +55,25 @@ class Objective(NamedTuple):
     aggregate: str = "mean"
     cvar_alpha: float = 0.2
     fn: Callable | None = None
+    devices: int = 0
 
     def fitness(self, gains: jax.Array, args) -> jax.Array:
         """(N, 3) gains -> (N,) fitness, lower is better; traceable."""
         n = gains.shape[0]
-        padded = devices.shard_candidates(devices.pad_candidates(gains, devices.padded_size(n)))
+        count = self.devices or None
+        padded = devices.pad_candidates(gains, devices.padded_size(n, count))
+        return devices.map_candidates(self._block_fitness, padded, args, count)[:n]
+
+    def _block_fitness(self, gains, args):
+        """Fitness of one device's block of candidates."""
         if self.kind == "user":
-            return self.fn(padded)[:n]
+            return self.fn(gains)
         if self.kind == "nominal":
             params, key = args
-            return _rollouts(padded, params, self.static, key).fitness[:n]
+            return _rollouts(gains, params, self.static, key).fitness
         stacked, keys = args
-        per_scenario = jax.vmap(lambda p, k: _rollouts(padded, p, self.static, k).fitness)(stacked, keys)
-        return robust.aggregate(per_scenario, self.aggregate, self.cvar_alpha)[:n]
+        per_scenario = jax.vmap(lambda p, k: _rollouts(gains, p, self.static, k).fitness)(stacked, keys)
+        return robust.aggregate(per_scenario, self.aggregate, self.cvar_alpha)
 
     def value_and_gradient(self, gains: jax.Array, args):
         """(N, 3) -> ((N,) fitness, (N, 3) d fitness / d gains, non-finite entries 0); traceable.
@@ -85,8 +93,10 @@ def _rollouts(gains, params, static, key):
 def summaries(gains, params, static, key) -> sim.Summary:
     """Nominal per-candidate Summary of a (N, 3) batch, sharded like ``Objective.fitness``."""
     n = gains.shape[0]
-    padded = devices.shard_candidates(devices.pad_candidates(gains, devices.padded_size(n)))
-    return jax.tree_util.tree_map(lambda a: a[:n], _rollouts(padded, params, static, key))
+    count = devices.batch_devices(n)
+    padded = devices.pad_candidates(gains, devices.padded_size(n, count))
+    out = devices.map_candidates(lambda g, a: _rollouts(g, a[0], static, a[1]), padded, (params, key), count)
+    return jax.tree_util.tree_map(lambda a: a[:n], out)
 
 
 def precision_scope(cfg):
@@ -95,28 +105,28 @@ def precision_scope(cfg):
 
 
 @functools.lru_cache(maxsize=32)
-def _nominal_args(course, robot, sensor, controller, simulation, dtype, num_devices):
-    del num_devices  # part of the key: arrays are placed on every device
+def _nominal_args(course, robot, sensor, controller, simulation, dtype, num_devices, count):
+    del num_devices  # part of the key: arrays are placed on ``count`` of them
     params, static = sim.sim_params(_SimView(course, robot, sensor, controller, simulation), dtype)
-    return devices.replicate(params), static
+    return devices.replicate(params, count), static
 
 
 @functools.lru_cache(maxsize=16)
-def _default_key(seed: int, x64: bool, num_devices: int):
+def _default_key(seed: int, x64: bool, num_devices: int, count: int):
     del x64, num_devices  # part of the key
-    return devices.replicate(jax.random.key(seed))
+    return devices.replicate(jax.random.key(seed), count)
 
 
 _ROBUST: dict = {}  # scenario stacks, keyed on the sections they depend on
 _ROBUST_MAX = 8
 
 
-def _robust_args(cfg):
+def _robust_args(cfg, count):
     key = (cfg.robust, cfg.course, cfg.robot, cfg.sensor, cfg.controller, cfg.simulation)
-    key = (*key, devices.device_count())
+    key = (*key, devices.device_count(), count)
     if key not in _ROBUST:
         stacked, static, keys = robust.stacked_params(cfg)
-        _ROBUST[key] = (devices.replicate(stacked), static, devices.replicate(keys))
+        _ROBUST[key] = (devices.replicate(stacked, count), static, devices.replicate(keys, count))
         while len(_ROBUST) > _ROBUST_MAX:
             _ROBUST.pop(next(iter(_ROBUST)))
     return _ROBUST[key]
@@ -132,9 +142,12 @@ class _SimView(NamedTuple):
     simulation: object
 
 
-def nominal(cfg, key=None) -> tuple[Objective, tuple]:
+def nominal(cfg, key=None, batch: int | None = None) -> tuple[Objective, tuple]:
     """The nominal course's Objective and args ``(SimParams, key)``; call inside
-    ``precision_scope(cfg)``. ``key`` defaults to ``jax.random.key(cfg.sensor.noise_seed)``."""
+    ``precision_scope(cfg)``. ``key`` defaults to ``jax.random.key(cfg.sensor.noise_seed)``.
+    ``batch``: the number of candidates per call, which sets the devices used
+    (``wfjax.devices.batch_devices``; default: all)."""
+    count = devices.batch_devices(batch) if batch else devices.device_count()
     params, static = _nominal_args(
         cfg.course,
         cfg.robot,
@@ -143,25 +156,31 @@ def nominal(cfg, key=None) -> tuple[Objective, tuple]:
         cfg.simulation,
         cfg.simulation.precision,
         devices.device_count(),
+        count,
     )
     if key is None:
-        key = _default_key(cfg.sensor.noise_seed, jax.config.jax_enable_x64, devices.device_count())
-    return Objective("nominal", static), (params, key)
+        x64 = jax.config.jax_enable_x64
+        key = _default_key(cfg.sensor.noise_seed, x64, devices.device_count(), count)
+    return Objective("nominal", static, devices=count), (params, key)
 
 
-def from_config(cfg, key=None) -> tuple[Objective, tuple]:
+def from_config(cfg, key=None, batch: int | None = None) -> tuple[Objective, tuple]:
     """The Objective a TuneConfig asks for, and its args: the robust aggregate when
     ``cfg.robust.samples`` > 0 (``key`` is then unused: each scenario has its own noise
-    draw), else the nominal course. Call inside ``precision_scope(cfg)``."""
+    draw), else the nominal course. ``batch`` as in ``nominal``. Call inside
+    ``precision_scope(cfg)``."""
     if not cfg.robust.samples:
-        return nominal(cfg, key)
-    stacked, static, keys = _robust_args(cfg)
-    return Objective("robust", static, cfg.robust.aggregate, float(cfg.robust.cvar_alpha)), (stacked, keys)
+        return nominal(cfg, key, batch)
+    count = devices.batch_devices(batch) if batch else devices.device_count()
+    stacked, static, keys = _robust_args(cfg, count)
+    aggregate, alpha = cfg.robust.aggregate, float(cfg.robust.cvar_alpha)
+    return Objective("robust", static, aggregate, alpha, devices=count), (stacked, keys)
 
 
-def from_function(fn: Callable) -> tuple[Objective, tuple]:
-    """A user's batched ``fn: (N, 3) -> (N,)`` as an Objective (args ``()``)."""
-    return Objective("user", fn=fn), ()
+def from_function(fn: Callable, batch: int | None = None) -> tuple[Objective, tuple]:
+    """A user's batched ``fn: (N, 3) -> (N,)`` as an Objective (args ``()``); ``batch`` as in
+    ``nominal``."""
+    return Objective("user", fn=fn, devices=devices.batch_devices(batch) if batch else 0), ()
 
 
 def as_gain_batch(gains, dtype) -> jax.Array:
