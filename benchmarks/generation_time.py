@@ -246,21 +246,28 @@ def scaling(cfg, quick, repeats):
 
 
 def compilation_cache_check():
-    """Compile seconds of the same short tune in two fresh processes sharing a cache."""
+    """The default tune (300 generations) in two fresh processes sharing a compilation cache (as
+    the command line does by default): compile seconds and ``tune()`` wall seconds of each."""
     code = (
-        "import wfjax, json, sys; wfjax.enable_compilation_cache(sys.argv[1]); "
-        "r = wfjax.tune(wfjax.TuneConfig(generations=50)); print(json.dumps(r.timing.compile_s))"
+        "import time, wfjax, json, sys; wfjax.use_cpu_cores(); wfjax.enable_compilation_cache(sys.argv[1]); "
+        "t = time.perf_counter(); r = wfjax.tune(wfjax.TuneConfig()); "
+        "print(json.dumps([r.timing.compile_s, time.perf_counter() - t]))"
     )
     with tempfile.TemporaryDirectory() as cache:
         runs = [
-            float(
+            json.loads(
                 subprocess.run(
                     [sys.executable, "-c", code, cache], capture_output=True, text=True, check=True
                 ).stdout
             )
             for _ in range(2)
         ]
-    return {"cold_compile_s": runs[0], "warm_compile_s": runs[1]}
+    return {
+        "cold_compile_s": runs[0][0],
+        "warm_compile_s": runs[1][0],
+        "cold_tune_wall_s": runs[0][1],
+        "warm_tune_wall_s": runs[1][1],
+    }
 
 
 def main(argv=None):
@@ -395,7 +402,9 @@ def markdown(o) -> str:
         f"reached {t['aca']['reached']}), GA {t['ga']['median_seconds']:.3f} s "
         f"({t['ga']['median_generations']:.0f} generations, reached {t['ga']['reached']}).",
         f"Persistent compilation cache: compile {o['compilation_cache']['cold_compile_s']:.2f} s cold, "
-        f"{o['compilation_cache']['warm_compile_s']:.2f} s warm.",
+        f"{o['compilation_cache']['warm_compile_s']:.2f} s warm; default `wfjax.tune()` "
+        f"{o['compilation_cache']['cold_tune_wall_s']:.2f} s cold, "
+        f"{o['compilation_cache']['warm_tune_wall_s']:.2f} s with the cache warm (the CLI's default).",
         "",
         "| population | ms | | steps | ms | fitness-path memory | trajectory memory | | walls | ms |",
         "|---:|---:|---|---:|---:|---:|---:|---|---:|---:|",

@@ -81,7 +81,7 @@ def test_config_errors_exit_2_with_one_line(tmp_path, capsys, toml, message):
         (["tune", "--config", "missing.toml"], "config file not found: missing.toml"),
         (
             ["tune", "--optimizer", "pso"],
-            "optimizer='pso' is invalid: must be one of ('aca', 'acor', 'adam', 'ga') "
+            "optimizer='pso' is invalid: must be one of ('aca', 'acor', 'adam', 'ga', 'mmas') "
             "or a chain such as 'aca+adam'",
         ),
         (["tune", "--seed", "abc"], "argument --seed: invalid int value: 'abc'"),
@@ -114,7 +114,7 @@ def test_python_dash_m_entry_point(tmp_path):
     )
     assert proc.returncode == 2
     assert proc.stderr.strip() == (
-        "wfjax: error: optimizer='nope' is invalid: must be one of ('aca', 'acor', 'adam', 'ga') "
+        "wfjax: error: optimizer='nope' is invalid: must be one of ('aca', 'acor', 'adam', 'ga', 'mmas') "
         "or a chain such as 'aca+adam'"
     )
 
@@ -130,3 +130,17 @@ def test_tune_with_robust_and_acor_from_a_config_file(tmp_path, capsys):
     assert "ACOR on l_room" in out and "(mse + 2 x turn effort, worst over 2 scenarios)" in out
     result = wfjax.TuneResult.from_json(tmp_path / "o" / "result.json")
     assert result.config.robust.samples == 2 and "nominal_fitness" in result.summary
+
+
+def test_compilation_cache_folder(monkeypatch, tmp_path):
+    monkeypatch.delenv("WFJAX_COMPILATION_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert cli.compilation_cache_dir() == str(tmp_path / "wfjax" / "xla")
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    monkeypatch.setenv("HOME", str(tmp_path))
+    assert cli.compilation_cache_dir() == str(tmp_path / ".cache" / "wfjax" / "xla")
+    for off in ("", "off", "OFF"):
+        monkeypatch.setenv("WFJAX_COMPILATION_CACHE", off)
+        assert cli.compilation_cache_dir() is None
+    monkeypatch.setenv("WFJAX_COMPILATION_CACHE", str(tmp_path / "mine"))
+    assert cli.compilation_cache_dir() == str(tmp_path / "mine")

@@ -268,12 +268,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def compilation_cache_dir() -> str | None:
+    """Where the command line keeps JAX's persistent compilation cache: ``WFJAX_COMPILATION_CACHE``
+    if set (empty or ``off``: no cache), else ``$XDG_CACHE_HOME/wfjax/xla`` (``~/.cache/wfjax/xla``).
+    A later run with the same shapes loads its programs instead of compiling them."""
+    chosen = os.environ.get("WFJAX_COMPILATION_CACHE")
+    if chosen is not None:
+        return None if chosen.strip().lower() in ("", "off", "0", "none") else chosen
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "wfjax", "xla")
+
+
 def main(argv=None) -> int:
     from wfjax import devices
 
     devices.use_cpu_cores(warn=False)  # before JAX starts: every core becomes a device
-    if os.environ.get("WFJAX_COMPILATION_CACHE"):
-        devices.enable_compilation_cache(os.environ["WFJAX_COMPILATION_CACHE"])
+    cache = compilation_cache_dir()
+    if cache:
+        devices.enable_compilation_cache(cache)
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)
