@@ -194,6 +194,10 @@ def test_custom_polygon_is_oriented_for_right_wall_following():
 
 def test_cross_field_checks():
     with pytest.raises(ValueError, match="ga.elitism=50 is invalid: must be < population = 50"):
-        wfjax.TuneConfig(ga=wfjax.GAConfig(elitism=50))
+        wfjax.TuneConfig(optimizer="ga", ga=wfjax.GAConfig(elitism=50))
     with pytest.raises(ValueError, match="ga.tournament_size=9 is invalid"):
-        wfjax.TuneConfig(population=8, ga=wfjax.GAConfig(tournament_size=9, elitism=1))
+        wfjax.TuneConfig(optimizer="ga", population=8, ga=wfjax.GAConfig(tournament_size=9, elitism=1))
+    # an optimiser's section is checked against the run only when that optimiser runs
+    small = wfjax.TuneConfig(optimizer="mmas", population=2)
+    with pytest.raises(ValueError, match="ga.elitism=2 is invalid: must be < population = 2"):
+        dataclasses.replace(small, optimizer="ga")

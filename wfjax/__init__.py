@@ -29,6 +29,7 @@ from wfjax.optimizers.acor import ACORConfig
 from wfjax.optimizers.adam import AdamConfig
 from wfjax.optimizers.encoding import EncodingConfig
 from wfjax.optimizers.ga import GAConfig
+from wfjax.optimizers.mmas import MMASConfig
 from wfjax.results import History, Timing, TuneResult
 from wfjax.robust import RobustConfig
 from wfjax.sim.config import ControllerConfig, CourseConfig, RobotConfig, SensorConfig, SimulationConfig
@@ -44,6 +45,7 @@ __all__ = [
     "EncodingConfig",
     "GAConfig",
     "History",
+    "MMASConfig",
     "RobotConfig",
     "RobustConfig",
     "SensorConfig",

@@ -43,7 +43,8 @@ class _TuneConfigMethods:
     """Checks and views of ``TuneConfig`` (its fields are made from ``SECTIONS`` below)."""
 
     def __post_init__(self):
-        optimizers.stages(self.optimizer)
+        used = optimizers.stages(self.optimizer)
+        unused = set(optimizers.sections()) - set(used)
         integer("seed", self.seed, 0, 2**32 - 1)
         integer("population", self.population, 2, 10_000_000)
         integer("generations", self.generations, 1, 10_000_000)
@@ -52,7 +53,9 @@ class _TuneConfigMethods:
             section = getattr(self, name)
             if not isinstance(section, cls):
                 fail(name, section, f"a {cls.__name__}")
-            if hasattr(section, "check"):  # checks against the rest of the configuration
+            # checks against the rest of the configuration; an optimiser's only when it runs
+            # (the GA's elitism need not fit the population of an ACA run)
+            if hasattr(section, "check") and name not in unused:
                 section.check(self)
         self._check_start()
 
