@@ -28,6 +28,7 @@ from wfjax.optimizers.aca import ACAConfig
 from wfjax.optimizers.acor import ACORConfig
 from wfjax.optimizers.adam import AdamConfig
 from wfjax.optimizers.encoding import EncodingConfig
+from wfjax.optimizers.evosax_strategy import EvosaxConfig
 from wfjax.optimizers.ga import GAConfig
 from wfjax.optimizers.mmas import MMASConfig
 from wfjax.results import History, Timing, TuneResult
@@ -43,6 +44,7 @@ __all__ = [
     "ControllerConfig",
     "CourseConfig",
     "EncodingConfig",
+    "EvosaxConfig",
     "GAConfig",
     "History",
     "MMASConfig",
