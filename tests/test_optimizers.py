@@ -129,3 +129,14 @@ def test_chain_checks_its_stages():
         wfjax.TuneConfig(optimizer="aca+pso")
     with pytest.raises(ValueError, match=r"optimizer='aca\+adam' is a chain: make each stage"):
         optimizers.make(wfjax.TuneConfig(optimizer="aca+adam"))
+
+
+def test_evosax_missing_is_a_clear_error(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "evosax.algorithms", None)  # import fails as if absent
+    wfjax.TuneConfig()  # its section alone needs no evosax
+    with pytest.raises(
+        ValueError, match=r"optimizer='evosax' needs the optional evosax package: pip install"
+    ):
+        wfjax.TuneConfig(optimizer="evosax")

@@ -37,6 +37,8 @@ def test_paper_default_run_is_pinned():
 def test_short_runs_of_other_optimisers_are_pinned():
     for name, (gains, fitness) in SHORT_PINNED.items():
         cfg = dataclasses.replace(EULER, optimizer=name, generations=30, chunk=10)
+        if name == "acor":  # pinned with the first round's defaults (q = 1e-4 until this round)
+            cfg = dataclasses.replace(cfg, acor=wfjax.ACORConfig(q=1e-4, xi=0.85))
         result = wfjax.tune(cfg)
         assert result.gains == gains, name
         assert result.fitness == fitness, name

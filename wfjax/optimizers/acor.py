@@ -27,10 +27,19 @@ from wfjax.optimizers.base import Optimizer, register, scalar
 @dataclass(frozen=True)
 class ACORConfig:
     """ACOR (Socha and Dorigo 2008): ``archive_size`` k, locality ``q``, spread ``xi``, and
-    whether the guiding solution is picked per ``ant`` (default) or per ``dimension``."""
+    whether the guiding solution is picked per ``ant`` (default) or per ``dimension``.
+
+    Defaults: k = 50 and xi = 0.85 are Socha and Dorigo's; their q = 1e-4 was tuned for m = 2
+    ants per iteration, and with 50 ants a generation it makes every ant follow the best
+    solution (rank 2 weighs e^-200 of rank 1). q = 0.1 (rank l weighs exp(-(l-1)^2 / 50):
+    e^-0.5 at rank 6) was chosen by measurement, 10 seeds x 300 generations of 50: on the
+    default problem median 7.0178 and worst 7.0178 (q = 1e-4: 7.0926 and 7.2797); on
+    off-centre 3-D Rastrigin median 0 (q = 1e-4: 1.99), Sphere and Ackley solved by both,
+    Rosenbrock 1.5e-3 (q = 1e-4: 2.3e-7, its one loss). Per-dimension guides were no better.
+    """
 
     archive_size: int = 50
-    q: float = 1e-4
+    q: float = 0.1
     xi: float = 0.85
     guide: str = "ant"
 
