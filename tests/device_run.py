@@ -3,6 +3,7 @@
 Usage: python device_run.py N
 """
 
+import dataclasses
 import json
 import os
 import sys
@@ -38,6 +39,12 @@ def run() -> dict:
             "best": r.history.best_fitness.tolist(),
             "mean": r.history.mean_fitness.tolist(),
         }
+    # 30 colonies of each optimiser that follows its seed (adam starts at adam.start; evosax
+    # matches only to rounding), short runs: 240 candidates per call, split on two devices
+    for name in ("aca", "mmas", "ga", "acor"):
+        short = wfjax.TuneConfig(optimizer=name, population=8, generations=6, chunk=6)
+        short = dataclasses.replace(short, simulation=dataclasses.replace(short.simulation, steps=200))
+        out[f"{name}_30_colonies"] = [list(r.gains) for r in wfjax.tune_seeds(short, range(30))]
     target = jnp.array([0.2, 0.4, 0.6])
     r = wfjax.minimize(lambda g: jnp.sum((g - target) ** 2, axis=1), cfg)
     out["minimize"] = {"gains": list(r.gains), "fitness": r.fitness}

@@ -81,13 +81,17 @@ def test_config_errors_exit_2_with_one_line(tmp_path, capsys, toml, message):
         (["tune", "--config", "missing.toml"], "config file not found: missing.toml"),
         (
             ["tune", "--optimizer", "pso"],
-            "optimizer='pso' is invalid: must be one of ('aca', 'acor', 'adam', 'ga', 'mmas') "
+            "optimizer='pso' is invalid: must be one of ('aca', 'acor', 'adam', 'evosax', 'ga', 'mmas') "
             "or a chain such as 'aca+adam'",
         ),
         (["tune", "--seed", "abc"], "argument --seed: invalid int value: 'abc'"),
         (["tune", "--generations", "-5"], "generations=-5 is invalid"),
         (["tune", "--bogus"], "unrecognized arguments: --bogus"),
         (["fly"], "invalid choice: 'fly'"),
+        (
+            ["simulate", "--gains", "nan", "0", "0"],
+            "argument --gains: 'nan' is invalid: must be a finite number",
+        ),
         ([], "the following arguments are required: command"),
     ],
 )
@@ -114,8 +118,8 @@ def test_python_dash_m_entry_point(tmp_path):
     )
     assert proc.returncode == 2
     assert proc.stderr.strip() == (
-        "wfjax: error: optimizer='nope' is invalid: must be one of ('aca', 'acor', 'adam', 'ga', 'mmas') "
-        "or a chain such as 'aca+adam'"
+        "wfjax: error: optimizer='nope' is invalid: must be one of "
+        "('aca', 'acor', 'adam', 'evosax', 'ga', 'mmas') or a chain such as 'aca+adam'"
     )
 
 

@@ -155,8 +155,7 @@ def test_course_validation():
         wfjax.CourseConfig(preset="custom", polygon=((0, 0), (1, 0), (2, 0)))
     with pytest.raises(
         ValueError,
-        match=r"course.walls\[1\]=\[\[100.0, 0.0\], \[100.0, 0.0\]\] is invalid: "
-        r"must be a segment of non-zero length",
+        match=r"course.polyline=.* is invalid: must be distinct vertices \(vertex 2 repeats vertex 1",
     ):
         wfjax.CourseConfig(preset="custom", polyline=((0, 0), (100, 0), (100, 0), (100, 50)))
     with pytest.raises(ValueError, match="course.extra_walls\\[0\\]"):
@@ -201,3 +200,66 @@ def test_cross_field_checks():
     small = wfjax.TuneConfig(optimizer="mmas", population=2)
     with pytest.raises(ValueError, match="ga.elitism=2 is invalid: must be < population = 2"):
         dataclasses.replace(small, optimizer="ga")
+
+
+def _star(points=5, radius=100.0):
+    return [
+        [
+            radius * math.cos(math.pi / 2 + k * 4 * math.pi / points),
+            radius * math.sin(math.pi / 2 + k * 4 * math.pi / points),
+        ]
+        for k in range(points)
+    ]
+
+
+@pytest.mark.parametrize(
+    ("build", "message"),
+    [
+        (
+            lambda: wfjax.CourseConfig(preset="custom", polygon=_star()),
+            r"course.polygon=.* must be a simple polygon \(edges 0 and 2 cross\)",
+        ),
+        (
+            lambda: wfjax.CourseConfig(preset="custom", polyline=[[0, 0], [100, 0], [50, 50], [50, -50]]),
+            r"course.polyline=.* must be a simple polyline \(edges 0 and 2 cross\)",
+        ),
+        (
+            lambda: wfjax.CourseConfig(preset="custom", polygon=[[0, 0], [100, 0], [100, 0], [0, 100]]),
+            r"must be distinct vertices \(vertex 2 repeats vertex 1: \[100.0, 0.0\]\)",
+        ),
+        (
+            lambda: wfjax.TuneConfig(controller=wfjax.ControllerConfig(setpoint=120.0)),
+            r"controller.setpoint=120.0 is invalid: must be below sensor.max_range = 100.0 cm",
+        ),
+        (
+            lambda: wfjax.TuneConfig(sensor=wfjax.SensorConfig(max_range=1e25)),
+            r"sensor.max_range=1e\+25 is invalid: must be small enough for float32",
+        ),
+        (
+            lambda: wfjax.TuneConfig(simulation=wfjax.SimulationConfig(crash_weight=1e308)),
+            r"simulation.crash_weight=1e\+308 is invalid: must be small enough for float32",
+        ),
+        (
+            lambda: wfjax.TuneConfig(
+                course=wfjax.CourseConfig(preset="custom", polygon=[[0, 0], [1e30, 0], [0, 1e30]])
+            ),
+            r"course.walls='coordinates up to 1e\+30 cm' is invalid: must be small enough for float32",
+        ),
+        (
+            lambda: wfjax.TuneConfig(optimizer="adam", adam=wfjax.AdamConfig(start=(2.0, 0.0, 0.0))),
+            r"adam.start=\(2.0, 0.0, 0.0\) is invalid: must be gains inside the search box",
+        ),
+    ],
+)
+def test_nonsense_geometry_and_numbers_are_refused(build, message, recwarn):
+    with pytest.raises(ValueError, match=message):
+        build()
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]  # no NumPy noise first
+
+
+def test_what_float64_can_hold_is_accepted():
+    big = wfjax.CourseConfig(preset="custom", polygon=[[0, 0], [1e30, 0], [0, 1e30]])
+    wfjax.TuneConfig(course=big, simulation=wfjax.SimulationConfig(precision="float64"))
+    # a simple concave room and a touching-free polyline pass
+    wfjax.CourseConfig(preset="custom", polygon=[[0, 0], [300, 0], [300, 300], [150, 100], [0, 300]])
+    wfjax.CourseConfig(preset="custom", polyline=[[0, 0], [100, 0], [100, 100]])

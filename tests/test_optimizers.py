@@ -90,6 +90,14 @@ def test_new_numbers_do_not_recompile_and_share_a_program(name):
     alone = wfjax.tune(changed_numbers(short, name))
     both = wfjax.tune_many([short, changed_numbers(short, name)])
     assert both[1].gains == alone.gains and both[1].fitness == alone.fitness
+    # 30 colonies in one program (29 seeds of the defaults, then the changed numbers): the last
+    # is still the run alone, bit for bit (evosax only to rounding: see tests/test_evosax.py)
+    many = wfjax.tune_many(
+        [dataclasses.replace(short, seed=s) for s in range(1, 30)] + [changed_numbers(short, name)]
+    )
+    if name != "evosax":
+        assert many[-1].gains == alone.gains and many[-1].fitness == alone.fitness
+        chex.assert_trees_all_equal(many[-1].history, alone.history)
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -13,6 +13,7 @@ from typing import NamedTuple
 
 import chex
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from wfjax import diagnostics, driver, objective, optimizers
@@ -56,6 +57,7 @@ class Trajectory(NamedTuple):
 
 def _score(cfg: TuneConfig, gains, key, compute, nominal: bool = False):
     """Run ``compute(objective, args, batch)`` on a (N, 3) batch in the configured precision."""
+    cfg = _check_config(cfg)
     with objective.precision_scope(cfg):
         batch = objective.as_gain_batch(gains, cfg.simulation.precision)
         n = batch.shape[0]
@@ -167,6 +169,10 @@ def simulate(gains, cfg: TuneConfig | None = None, key=None) -> Trajectory:
 
 # --------------------------------------------------------------------------- tuning
 def _check_seeds(seeds) -> list[int]:
+    seeds = list(seeds)
+    for seed in seeds:
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+            raise ValueError(f"seed={seed!r} is invalid: must be an integer in [0, 2**32)")
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise ValueError("seeds=[] is invalid: must hold at least one seed")
@@ -176,16 +182,51 @@ def _check_seeds(seeds) -> list[int]:
     return seeds
 
 
+def _check_config(cfg) -> TuneConfig:
+    if not isinstance(cfg, TuneConfig):
+        raise ValueError(f"cfg={cfg!r} is invalid: must be a TuneConfig (wfjax.TuneConfig())")
+    return cfg
+
+
+def _check_function(fn, n: int) -> None:
+    """Trace ``fn`` once on (n, 3) float32 gains: its output must be (n,) real numbers."""
+    if not callable(fn):
+        raise ValueError(f"fn={fn!r} is invalid: must be a function (N, 3) -> (N,)")
+    try:
+        out = jax.eval_shape(fn, jax.ShapeDtypeStruct((n, 3), jnp.float32))
+    except Exception as err:  # noqa: BLE001 - any tracing failure of the user's function
+        raise ValueError(f"fn could not be traced on gains of shape ({n}, 3) float32: {err}") from err
+    shape = getattr(out, "shape", None)
+    dtype = getattr(out, "dtype", None)
+    if (
+        shape != (n,)
+        or dtype is None
+        or not (jnp.issubdtype(dtype, jnp.floating) or jnp.issubdtype(dtype, jnp.integer))
+    ):
+        got = f"{shape} {dtype}" if shape is not None else repr(out)
+        raise ValueError(
+            f"fn returned {got} for gains of shape ({n}, 3): must return shape ({n},) of real numbers"
+        )
+
+
 def minimize_seeds(
     fn: Callable, cfg: TuneConfig, seeds, progress: Progress | None = None
 ) -> list[TuneResult]:
     """``minimize`` for many seeds at once: all colonies in one compiled program."""
     seeds = _check_seeds(seeds)
+    cfg = _check_config(cfg)
+    _check_function(fn, cfg.population * len(seeds))
     obj, args = objective.from_function(fn, batch=len(seeds) * cfg.population)
     configs = [dataclasses.replace(cfg, seed=seed) for seed in seeds]
     carry, histories, timing = driver.run(configs, obj, args, progress)
     best = np.asarray(carry.best_gains)
     fitness = np.asarray(sanitize(obj.fitness(best, args)))
+    never = [seeds[k] for k in range(len(seeds)) if not np.isfinite(carry.best_fitness[k])]
+    if never:
+        raise ValueError(
+            f"fn returned no finite value in {cfg.generations} generations (seeds {never}): "
+            "nothing to return; check that it is finite somewhere in the gain box"
+        )
     return [
         TuneResult(
             tuple(float(g) for g in best[s]), float(fitness[s]), histories[s], timing, c, {}, versions()
@@ -205,7 +246,7 @@ def minimize(fn: Callable, cfg: TuneConfig | None = None, progress: Progress | N
         cfg: TuneConfig (default ``TuneConfig()``).
         progress: called after each chunk as ``progress(done, total, best, mean)``.
     """
-    cfg = TuneConfig() if cfg is None else cfg
+    cfg = TuneConfig() if cfg is None else _check_config(cfg)
     return minimize_seeds(fn, cfg, [cfg.seed], progress)[0]
 
 
@@ -224,6 +265,7 @@ def tune_seeds(
     """
     cfg = TuneConfig() if cfg is None else cfg
     seeds = _check_seeds(seeds)
+    cfg = _check_config(cfg)
     return tune_many([dataclasses.replace(cfg, seed=seed) for seed in seeds], progress)
 
 
@@ -320,5 +362,5 @@ def tune(cfg: TuneConfig | None = None, progress: Progress | None = None) -> Tun
     Returns:
         TuneResult; ``result.fitness == evaluate(result.gains, cfg)[0]``.
     """
-    cfg = TuneConfig() if cfg is None else cfg
+    cfg = TuneConfig() if cfg is None else _check_config(cfg)
     return tune_seeds(cfg, [cfg.seed], progress)[0]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import sys
 from pathlib import Path
@@ -263,9 +264,22 @@ def build_parser() -> argparse.ArgumentParser:
     rep.set_defaults(func=cmd_reproduce)
     sim = sub.add_parser("simulate", help="simulate one gain set and draw its path")
     _common(sim)
-    sim.add_argument("--gains", type=float, nargs=3, default=(0.3, 0.0, 0.3), metavar=("KP", "KI", "KD"))
+    sim.add_argument(
+        "--gains", type=_finite_float, nargs=3, default=(0.3, 0.0, 0.3), metavar=("KP", "KI", "KD")
+    )
     sim.set_defaults(func=cmd_simulate)
     return parser
+
+
+def _finite_float(text: str) -> float:
+    """argparse type: a finite number (NaN and inf gains would plot a meaningless run)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is invalid: must be a finite number")
+    return value
 
 
 def compilation_cache_dir() -> str | None:

@@ -57,7 +57,53 @@ class _TuneConfigMethods:
             # (the GA's elitism need not fit the population of an ACA run)
             if hasattr(section, "check") and name not in unused:
                 section.check(self)
+        self._check_sensor_sees_setpoint()
+        self._check_precision_range()
         self._check_start()
+
+    def _check_sensor_sees_setpoint(self) -> None:
+        if self.controller.setpoint >= self.sensor.max_range:
+            fail(
+                "controller.setpoint",
+                self.controller.setpoint,
+                f"below sensor.max_range = {self.sensor.max_range} cm (the sensor cannot see a wall there)",
+            )
+
+    def _check_precision_range(self) -> None:
+        """Every number the rollout squares or multiplies must stay finite in the precision."""
+        if self.simulation.precision != "float32":
+            return
+        limit = float(np.finfo(np.float32).max) / 1e3  # headroom for the sums over steps
+        scale = max(self.sensor.max_range, self.controller.setpoint)
+        coordinate = float(np.abs(self.course.walls).max())
+        checks = (
+            ("sensor.max_range", self.sensor.max_range, scale * scale * 1e3),
+            (
+                "simulation.crash_weight",
+                self.simulation.crash_weight,
+                scale * scale * self.simulation.crash_weight,
+            ),
+            (
+                "simulation.stall_weight",
+                self.simulation.stall_weight,
+                scale * scale * self.simulation.stall_weight,
+            ),
+            (
+                "robot.speed",
+                self.robot.speed,
+                (self.robot.speed * self.simulation.dt * self.simulation.steps) ** 2,
+            ),
+            ("course.walls", f"coordinates up to {coordinate:.3g} cm", coordinate * coordinate * 4.0),
+            ("controller.output_limit", self.controller.output_limit, self.controller.output_limit**2 * 1e3),
+        )
+        for name, value, size in checks:
+            if not np.isfinite(size) or size > limit:
+                fail(
+                    name,
+                    value,
+                    f"small enough for float32 (a product of it reaches {size:.3g}, past {limit:.3g}); "
+                    "use simulation.precision = 'float64' or a smaller value",
+                )
 
     def _check_start(self) -> None:
         geo = self.geometry

@@ -34,6 +34,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from wfjax import devices, robust, sim
 
@@ -184,7 +185,13 @@ def from_function(fn: Callable, batch: int | None = None) -> tuple[Objective, tu
 
 
 def as_gain_batch(gains, dtype) -> jax.Array:
-    """(N, 3) or (3,) gains -> (N, 3) array of ``dtype``; a ValueError for any other shape."""
+    """(N, 3) or (3,) real gains -> (N, 3) array of ``dtype``; a ValueError for any other shape
+    and for bool, complex or non-numeric gains (which a cast would silently change)."""
+    kind = np.asarray(gains).dtype.kind if not isinstance(gains, jax.Array) else gains.dtype.kind
+    if kind not in "fiu":
+        raise ValueError(
+            f"gains of dtype {np.asarray(gains).dtype} are invalid: must be real numbers (float or int)"
+        )
     arr = jnp.asarray(gains, dtype=dtype)
     if arr.ndim == 1:
         arr = arr[None, :]

@@ -17,9 +17,10 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
-from wfjax.checks import choice, integer, number, triple
+from wfjax.checks import choice, fail, integer, number, triple
 from wfjax.optimizers.base import Optimizer, register, scalar
 
 SCHEDULES = ("constant", "cosine", "exponential")
@@ -45,6 +46,17 @@ class AdamConfig:
             object.__setattr__(
                 self, "start", triple("adam.start", self.start, "three finite gains (Kp, Ki, Kd)")
             )
+
+    def check(self, cfg) -> None:
+        """Checks against the rest of the configuration (when adam runs)."""
+        if self.start is not None:
+            lower, upper = cfg.encoding.lower, cfg.encoding.upper
+            if np.any(np.asarray(self.start) < lower) or np.any(np.asarray(self.start) > upper):
+                fail(
+                    "adam.start",
+                    self.start,
+                    f"gains inside the search box [{lower.tolist()}, {upper.tolist()}] (encoding)",
+                )
 
 
 class AdamParams(NamedTuple):

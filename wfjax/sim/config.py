@@ -46,10 +46,12 @@ class CourseConfig:
             fail("course.preset", self.preset, "'custom' when course.polygon or course.polyline is given")
         if self.polygon is not None:
             object.__setattr__(self, "polygon", points("course.polygon", self.polygon, 3))
+            _simple_path("course.polygon", self.polygon, closed=True)
             if abs(_course.signed_area(np.asarray(self.polygon))) < 1e-9:
                 fail("course.polygon", self.polygon, "a polygon with non-zero area")
         if self.polyline is not None:
             object.__setattr__(self, "polyline", points("course.polyline", self.polyline, 2))
+            _simple_path("course.polyline", self.polyline, closed=False)
         extra = []
         for k, seg in enumerate(self.extra_walls):
             pts = points(f"course.extra_walls[{k}]", seg, 2)
@@ -84,6 +86,41 @@ class CourseConfig:
     def walls(self) -> np.ndarray:
         """(num_walls, 2, 2) wall segments, cm."""
         return self.geometry().walls
+
+
+def _segments_cross(a, b, c, d) -> bool:
+    """Whether segments ab and cd share a point (touching included), float64."""
+
+    def orient(p, q, r):
+        return np.sign((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))
+
+    def on(p, q, r):  # r on segment pq, given collinear
+        return min(p[0], q[0]) <= r[0] <= max(p[0], q[0]) and min(p[1], q[1]) <= r[1] <= max(p[1], q[1])
+
+    o1, o2, o3, o4 = orient(a, b, c), orient(a, b, d), orient(c, d, a), orient(c, d, b)
+    if o1 != o2 and o3 != o4:
+        return True
+    return any(
+        o == 0 and on(p, q, r) for o, p, q, r in ((o1, a, b, c), (o2, a, b, d), (o3, c, d, a), (o4, c, d, b))
+    )
+
+
+def _simple_path(name: str, pts, closed: bool) -> None:
+    """Reject a repeated vertex and edges that cross or touch (other than neighbours at their
+    shared vertex): a pentagram is not a room."""
+    arr = np.asarray(pts, dtype=np.float64)
+    n = len(arr)
+    for k in range(n):
+        for j in range(k):
+            if np.array_equal(arr[k], arr[j]):
+                fail(name, pts, f"distinct vertices (vertex {k} repeats vertex {j}: {arr[k].tolist()})")
+    edges = [(arr[k], arr[(k + 1) % n]) for k in range(n if closed else n - 1)]
+    m = len(edges)
+    for i in range(m):
+        for j in range(i + 1, m):
+            adjacent = j == i + 1 or (closed and i == 0 and j == m - 1)
+            if not adjacent and _segments_cross(*edges[i], *edges[j]):
+                fail(name, pts, f"a simple {'polygon' if closed else 'polyline'} (edges {i} and {j} cross)")
 
 
 @dataclass(frozen=True)

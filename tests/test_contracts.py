@@ -1,0 +1,71 @@
+"""The API's contracts on what it is given: functions, gains, seeds, configurations."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import wfjax
+
+CFG = wfjax.TuneConfig(population=8, generations=3, chunk=3)
+
+
+@pytest.mark.parametrize(
+    ("fn", "message"),
+    [
+        (lambda g: g, r"fn returned \(8, 3\) float32 for gains of shape \(8, 3\): must return shape \(8,\)"),
+        (lambda g: g[:, :1], r"fn returned \(8, 1\) float32"),
+        (lambda g: jnp.sum(g), r"fn returned \(\) float32"),
+        (lambda g: jnp.zeros(9), r"fn returned \(9,\) float32"),
+        (lambda g: None, r"fn returned None"),
+        (lambda g: g[:, 0] > 0.5, r"fn returned \(8,\) bool"),
+        (lambda g: g[:, 0] * 1j, r"fn returned \(8,\) complex64"),
+        (lambda g: g @ jnp.ones((4, 4)), r"fn could not be traced on gains of shape \(8, 3\) float32"),
+        ("not a function", r"fn='not a function' is invalid: must be a function"),
+    ],
+)
+def test_minimize_checks_the_function_once_by_tracing(fn, message):
+    with pytest.raises(ValueError, match=message):
+        wfjax.minimize(fn, CFG)
+
+
+def test_a_function_that_is_never_finite_is_an_error():
+    with pytest.raises(ValueError, match=r"fn returned no finite value in 3 generations \(seeds \[0\]\)"):
+        wfjax.minimize(lambda g: jnp.full(g.shape[0], jnp.nan), CFG)
+    # finite somewhere is enough
+    result = wfjax.minimize(lambda g: jnp.where(g[:, 0] < 0.5, g[:, 0], jnp.nan), CFG)
+    assert np.isfinite(result.fitness)
+
+
+@pytest.mark.parametrize(
+    ("gains", "message"),
+    [
+        (np.array([True, False, True]), r"gains of dtype bool are invalid: must be real numbers"),
+        (np.array([0.3, 0.0, 0.3]) * 1j, r"gains of dtype complex128 are invalid"),
+        (np.array(["a", "b", "c"]), r"gains of dtype <U1 are invalid"),
+        (np.zeros((2, 4)), r"gains has shape \(2, 4\): must be \(N, 3\) or \(3,\)"),
+    ],
+)
+def test_gains_must_be_real_triples(gains, message):
+    with pytest.raises(ValueError, match=message):
+        wfjax.evaluate(gains, CFG)
+
+
+def test_integer_gains_are_real_numbers():
+    np.testing.assert_array_equal(wfjax.evaluate(np.array([0, 0, 0]), CFG), wfjax.evaluate(np.zeros(3), CFG))
+
+
+@pytest.mark.parametrize("seed", [1.7, "3", True, None])
+def test_seeds_must_be_integers(seed):
+    with pytest.raises(ValueError, match=r"seed=.* is invalid: must be an integer in \[0, 2\*\*32\)"):
+        wfjax.tune_seeds(CFG, [seed])
+
+
+@pytest.mark.parametrize("call", [wfjax.evaluate, wfjax.summarize, wfjax.value_and_gradient])
+def test_a_config_must_be_a_tune_config(call):
+    with pytest.raises(ValueError, match=r"cfg=None is invalid: must be a TuneConfig"):
+        call(np.zeros(3), None)
+    with pytest.raises(ValueError, match=r"cfg=\{\} is invalid: must be a TuneConfig"):
+        wfjax.minimize(lambda g: jnp.sum(g, axis=1), {})
+    for tune in (wfjax.tune, lambda c: wfjax.tune_seeds(c, [0])):
+        with pytest.raises(ValueError, match=r"cfg='aca' is invalid: must be a TuneConfig"):
+            tune("aca")
