@@ -14,7 +14,6 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -52,6 +51,7 @@ sys.path.insert(0, str(Path(__file__).parent.parent / "tests"))  # the slow NumP
 import peers  # noqa: E402
 import reference  # noqa: E402
 import simd_peer  # noqa: E402
+from machine import cpu_name  # noqa: E402
 
 from wfjax import objective  # noqa: E402
 
@@ -71,16 +71,6 @@ def median_ms(fn, repeats, warmup=1):
         fn()
         times.append(time.perf_counter() - start)
     return 1000.0 * float(np.median(times))
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def wfjax_generation_ms(cfg, repeats, per_chunk=10):
