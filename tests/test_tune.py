@@ -1,6 +1,7 @@
 """tune / minimize: determinism, chunking, result round trip, the acceptance run."""
 
 import dataclasses
+import json
 
 import chex
 import numpy as np
@@ -91,3 +92,48 @@ def test_default_tune_finishes_a_lap_without_collision_for_seeds_0_to_4():
     # The median beats the hand-picked gain set; the paper's ACA can stagnate above it on a
     # seed (seed 3 does: its visibility never evaporates).
     assert np.median([r.fitness for r in results]) < hand_picked
+
+
+def _small_result_dict():
+    import jax.numpy as jnp
+
+    cfg = wfjax.TuneConfig(population=8, generations=4, chunk=4)
+    return wfjax.minimize(lambda g: jnp.sum(g * g, axis=1), cfg).to_dict()
+
+
+@pytest.mark.parametrize(
+    ("tamper", "message"),
+    [
+        (lambda d: [d], r"not a wfjax result: a JSON list, not an object"),
+        (lambda d: {k: v for k, v in d.items() if k != "gains"}, r"result has no 'gains'"),
+        (
+            lambda d: {**d, "gains": d["gains"][:2]},
+            r"result.gains has shape \(2,\): must be real numbers of shape \(3,\)",
+        ),
+        (lambda d: {**d, "gains": [float("nan"), 0, 0]}, r"result.gains holds NaN"),
+        (lambda d: {**d, "fitness": float("inf")}, r"result.fitness holds inf"),
+        (lambda d: {**d, "fitness": "low"}, r"result.fitness='low' is invalid"),
+        (
+            lambda d: {**d, "history": {**d["history"], "best_fitness": d["history"]["best_fitness"][:3]}},
+            r"result.history.best_fitness has shape \(3,\): must be real numbers of shape \(4,\)",
+        ),
+        (lambda d: {**d, "history": {"best_fitness": []}}, r"result.history has keys \['best_fitness'\]"),
+        (lambda d: {**d, "timing": [1, 2, 3]}, r"result.timing is a list: must be an object"),
+        (lambda d: {**d, "config": {**d["config"], "population": 0}}, r"population=0 is invalid"),
+    ],
+)
+def test_from_json_validates_the_whole_document(tmp_path, tamper, message):
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps(tamper(_small_result_dict())))
+    with pytest.raises(ValueError, match=message):
+        wfjax.TuneResult.from_json(path)
+
+
+def test_a_result_of_another_version_loads_with_a_warning(tmp_path):
+    data = _small_result_dict()
+    data["versions"] = {**data["versions"], "jax": "0.4.1"}
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps(data))
+    with pytest.warns(UserWarning, match=r"written by jax 0.4.1 \(this is "):
+        back = wfjax.TuneResult.from_json(path)
+    assert back.gains == tuple(data["gains"])

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import platform
+import warnings
 from typing import NamedTuple
 
 import jax
@@ -13,6 +14,40 @@ import numpy as np
 
 from wfjax import files
 from wfjax.config import TuneConfig
+
+
+def _numbers(name: str, value, shape: tuple, allow_inf: bool = True) -> np.ndarray:
+    """``value`` as a float64 array of ``shape``: real numbers, never NaN (nor inf unless allowed)."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}={value!r:.80} is invalid: must be numbers of shape {shape}") from None
+    if isinstance(value, bool) or np.asarray(value).dtype == bool or arr.shape != shape:
+        raise ValueError(f"{name} has shape {arr.shape}: must be real numbers of shape {shape}")
+    bad = np.isnan(arr) | (~np.isfinite(arr) if not allow_inf else False)
+    if np.any(bad):
+        raise ValueError(f"{name} holds {'NaN' if np.any(np.isnan(arr)) else 'inf'}: must be finite numbers")
+    return arr
+
+
+def _history_length(config) -> int:
+    """Generations a run of ``config`` records: the first stage's, plus each later stage's steps."""
+    from wfjax import optimizers
+
+    names = optimizers.stages(config.optimizer)
+    return config.generations + sum(optimizers.base.entry(n).stage_steps(config) for n in names[1:])
+
+
+def _warn_versions(stored: dict) -> None:
+    here = versions()
+    differ = [
+        f"{k} {stored.get(k)} (this is {here[k]})" for k in ("wfjax", "jax") if stored.get(k) != here[k]
+    ]
+    if differ:
+        warnings.warn(
+            "wfjax: this result was written by " + ", ".join(differ) + "; numbers may differ if rerun",
+            stacklevel=3,
+        )
 
 
 class History(NamedTuple):
@@ -106,18 +141,57 @@ class TuneResult:
 
     @classmethod
     def from_dict(cls, data: dict) -> TuneResult:
+        """A result from its ``to_dict`` form, validated whole: types, shapes, finiteness and
+        history lengths that agree with the stored config; the first problem is a ValueError
+        that names it. Results of another wfjax or JAX version load with a warning."""
+        if not isinstance(data, dict):
+            raise ValueError(f"not a wfjax result: a JSON {type(data).__name__}, not an object")
         if data.get("format") != "wfjax.TuneResult/1":
             raise ValueError(f"not a wfjax result: format={data.get('format')!r}")
-        history = History(**{k: np.asarray(v, dtype=np.float64) for k, v in data["history"].items()})
+        for key in ("gains", "fitness", "history", "timing", "config", "summary", "versions"):
+            if key not in data:
+                raise ValueError(f"result has no '{key}'")
+        for key in ("history", "timing", "config", "summary", "versions"):
+            if not isinstance(data[key], dict):
+                raise ValueError(f"result.{key} is a {type(data[key]).__name__}: must be an object")
+        config = TuneConfig.from_dict(data["config"])
+        gains = _numbers("result.gains", data["gains"], (3,), allow_inf=False)
+        fitness = _numbers("result.fitness", data["fitness"], (), allow_inf=False)
+        length = _history_length(config)
+        fields = History._fields
+        if set(data["history"]) != set(fields):
+            raise ValueError(f"result.history has keys {sorted(data['history'])}: must be {list(fields)}")
+        history = History(
+            *(
+                _numbers(
+                    f"result.history.{k}",
+                    data["history"][k],
+                    (length, 3) if k == "best_gains" else (length,),
+                    allow_inf=k != "best_gains",  # +inf before a first finite fitness
+                )
+                for k in fields
+            )
+        )
+        if set(data["timing"]) != set(Timing._fields):
+            raise ValueError(
+                f"result.timing has keys {sorted(data['timing'])}: must be {list(Timing._fields)}"
+            )
+        timing = Timing(
+            *(float(_numbers(f"result.timing.{k}", data["timing"][k], ())) for k in Timing._fields)
+        )
+        diagnostics = data.get("diagnostics", {})  # absent in results of the first round
+        if not isinstance(diagnostics, dict):
+            raise ValueError(f"result.diagnostics is a {type(diagnostics).__name__}: must be an object")
+        _warn_versions(data["versions"])
         return cls(
-            gains=tuple(float(g) for g in data["gains"]),
-            fitness=float(data["fitness"]),
+            gains=tuple(float(g) for g in gains),
+            fitness=float(fitness),
             history=history,
-            timing=Timing(**data["timing"]),
-            config=TuneConfig.from_dict(data["config"]),
+            timing=timing,
+            config=config,
             summary=dict(data["summary"]),
             versions=dict(data["versions"]),
-            diagnostics=dict(data.get("diagnostics", {})),  # absent in results of the first round
+            diagnostics=dict(diagnostics),
         )
 
     @classmethod
