@@ -1,6 +1,7 @@
 """The command line: happy paths, every error path with its message, no overwrite."""
 
 import json
+import re
 import subprocess
 import sys
 
@@ -148,3 +149,25 @@ def test_compilation_cache_folder(monkeypatch, tmp_path):
         assert cli.compilation_cache_dir() is None
     monkeypatch.setenv("WFJAX_COMPILATION_CACHE", str(tmp_path / "mine"))
     assert cli.compilation_cache_dir() == str(tmp_path / "mine")
+
+
+@pytest.mark.parametrize(
+    ("toml", "message"),
+    [
+        ('optimizer = "mmas"\n', "optimizer='mmas' in .* is not used: reproduce compares the paper's ACA"),
+        ("generations = 40\n", r"generations=40 in .* is not used: reproduce runs --generations \(300\)"),
+    ],
+)
+def test_reproduce_rejects_config_fields_it_does_not_use(tmp_path, capsys, toml, message):
+    path = tmp_path / "cfg.toml"
+    path.write_text(toml)
+    code, out, err = run(capsys, "reproduce", "--config", str(path), "--out", str(tmp_path / "o"))
+    assert code == 2
+    assert re.search(message, err), err
+    assert not (tmp_path / "o" / "reproduction.md").exists()
+
+
+def test_simulate_has_its_own_default_folder():
+    parser = cli.build_parser()
+    assert parser.parse_args(["simulate"]).out == "wfjax-simulate"
+    assert parser.parse_args(["tune"]).out == "wfjax-out"

@@ -89,6 +89,11 @@ def _progress(label):
 def _tune_one(cfg):
     import wfjax
 
+    print(
+        f"{cfg.optimizer}: {cfg.generations} generations x {cfg.population} on {cfg.course.preset}, "
+        f"seed {cfg.seed}; compiling first (seconds; later runs load it from the compilation cache)",
+        flush=True,
+    )
     result = wfjax.tune(cfg, progress=_progress(cfg.optimizer))
     t = result.timing
     print(
@@ -214,11 +219,22 @@ def cmd_reproduce(args) -> int:
     _prepare_out(out, args.force, _reproduce.REPORT_FILES)
     if args.seeds < 2:
         raise UsageError(f"--seeds {args.seeds} is invalid: must be at least 2")
+    # reproduce runs the paper's ACA against the GA for --generations: say so rather than ignore
+    if cfg.optimizer != "aca":
+        raise UsageError(
+            f"optimizer={cfg.optimizer!r} in {args.config} is not used: reproduce compares the paper's "
+            "ACA with the GA (remove it, or use 'wfjax tune')"
+        )
+    if cfg.generations not in (_DEFAULTS["generations"], args.generations):
+        raise UsageError(
+            f"generations={cfg.generations} in {args.config} is not used: reproduce runs --generations "
+            f"({args.generations}); pass --generations {cfg.generations}"
+        )
     command = "wfjax reproduce" + "".join(
         f" --{k} {getattr(args, k)}" for k in ("seeds", "generations") if getattr(args, k) != _DEFAULTS[k]
     )
     command += f" --out {args.out}" + (f" --config {args.config}" if args.config else "")
-    result = _reproduce.reproduce(args.seeds, args.generations, cfg, progress=_progress("seeds"))
+    result = _reproduce.reproduce(args.seeds, args.generations, cfg, progress=_progress("aca and ga, seeds"))
     _reproduce.write_report(result, out, command)
     for c in result["claims"]:
         print(
@@ -248,7 +264,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     tune = sub.add_parser("tune", help="tune the gains (default: the paper's ACA on the L-shaped room)")
     _common(tune)
-    tune.add_argument("--optimizer", help="aca (default), ga, acor, adam or a chain such as aca+adam")
+    tune.add_argument(
+        "--optimizer", help="aca (default), mmas, ga, acor, evosax, adam, or a chain such as aca+adam"
+    )
     tune.add_argument("--seed", type=int)
     tune.add_argument("--generations", type=int)
     tune.set_defaults(func=cmd_tune)
@@ -263,7 +281,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--generations", type=int, default=_DEFAULTS["generations"])
     rep.set_defaults(func=cmd_reproduce)
     sim = sub.add_parser("simulate", help="simulate one gain set and draw its path")
-    _common(sim)
+    _common(sim, "wfjax-simulate")  # its own folder: a simulate --force never mixes with a tune
     sim.add_argument(
         "--gains", type=_finite_float, nargs=3, default=(0.3, 0.0, 0.3), metavar=("KP", "KI", "KD")
     )
