@@ -10,10 +10,14 @@ import argparse
 import dataclasses
 import math
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 
 USAGE_ERROR = 2
+IO_ERROR = 1
+INTERRUPTED = 130
 RESULT_FILES = ["result.json", "convergence.png", "path.png", "error.png"]
 COMPARE_FILES = ["aca.json", "ga.json", "convergence.png", "path.png", "error.png", "summary.md"]
 
@@ -39,13 +43,47 @@ def _config(args):
     return dataclasses.replace(cfg, **overrides) if overrides else cfg
 
 
-def _prepare_out(out: Path, force: bool, names: list[str]) -> None:
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out} exists and is not a folder")
-    existing = [n for n in names if (out / n).exists()]
-    if existing and not force:
-        raise UsageError(f"{out} already holds results ({', '.join(existing)}); use --force to overwrite")
-    out.mkdir(parents=True, exist_ok=True)
+class _Interrupts:
+    """Ctrl-C while XLA compiles or runs is deferred to the next point where Python is in
+    charge (the end of a chunk, the end of the call): raised inside a callback from XLA's C++
+    it used to abort the process. A second Ctrl-C stops at once (exit 130)."""
+
+    def __init__(self):
+        self.pending = False
+
+    def __enter__(self):
+        self.pending = False
+        self._previous = None
+        if threading.current_thread() is threading.main_thread():  # signals reach only that one
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        if self.pending:
+            print("wfjax: interrupted", file=sys.stderr, flush=True)
+            os._exit(INTERRUPTED)
+        self.pending = True
+
+    def check(self) -> None:
+        if self.pending:
+            self.pending = False
+            raise KeyboardInterrupt
+
+    def __exit__(self, kind, value, traceback):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+        if kind is None:
+            self.check()
+
+
+_INTERRUPTS = _Interrupts()
+
+
+def _output(out, force: bool, names):
+    """The command's output folder as a transaction (``files.OutputFolder``)."""
+    from wfjax import files
+
+    return files.OutputFolder(out, force, names)
 
 
 def format_gains(gains, cfg) -> str:
@@ -78,6 +116,7 @@ def describe_run(summary: dict, cfg) -> str:
 
 def _progress(label):
     def report(done, total, best, mean):
+        _INTERRUPTS.check()
         print(
             f"[{label}] generation {done:>{len(str(total))}}/{total}  best {best:.4f}  mean {mean:.4g}",
             flush=True,
@@ -94,7 +133,8 @@ def _tune_one(cfg):
         f"seed {cfg.seed}; compiling first (seconds; later runs load it from the compilation cache)",
         flush=True,
     )
-    result = wfjax.tune(cfg, progress=_progress(cfg.optimizer))
+    with _INTERRUPTS:
+        result = wfjax.tune(cfg, progress=_progress(cfg.optimizer))
     t = result.timing
     print(
         f"{cfg.optimizer.upper()} on {cfg.course.preset}, seed {cfg.seed}: {format_gains(result.gains, cfg)}"
@@ -143,10 +183,10 @@ def _plot_results(results, labels, out: Path, cfg):
 def cmd_tune(args) -> int:
     cfg = _config(args)
     out = Path(args.out)
-    _prepare_out(out, args.force, RESULT_FILES)
-    result = _tune_one(cfg)
-    result.to_json(out / "result.json")
-    _plot_results([result], [cfg.optimizer.upper()], out, cfg)
+    with _output(out, args.force, RESULT_FILES):
+        result = _tune_one(cfg)
+        result.to_json(out / "result.json")
+        _plot_results([result], [cfg.optimizer.upper()], out, cfg)
     print(f"wrote {', '.join(str(out / n) for n in RESULT_FILES)}")
     return 0
 
@@ -154,17 +194,17 @@ def cmd_tune(args) -> int:
 def cmd_compare(args) -> int:
     base = _config(args)
     out = Path(args.out)
-    _prepare_out(out, args.force, COMPARE_FILES)
-    results = []
-    for name in ("aca", "ga"):
-        cfg = dataclasses.replace(base, optimizer=name)
-        results.append(_tune_one(cfg))
-        results[-1].to_json(out / f"{name}.json")
-    _plot_results(results, ["ACA", "GA"], out, base)
-    table = comparison_table(results)
     from wfjax import files
 
-    files.write_text(out / "summary.md", table + "\n")
+    with _output(out, args.force, COMPARE_FILES):
+        results = []
+        for name in ("aca", "ga"):
+            cfg = dataclasses.replace(base, optimizer=name)
+            results.append(_tune_one(cfg))
+            results[-1].to_json(out / f"{name}.json")
+        _plot_results(results, ["ACA", "GA"], out, base)
+        table = comparison_table(results)
+        files.write_text(out / "summary.md", table + "\n")
     print(table)
     print(f"wrote {', '.join(str(out / n) for n in COMPARE_FILES)}")
     return 0
@@ -198,11 +238,12 @@ def cmd_simulate(args) -> int:
 
     cfg = _config(args)
     out = Path(args.out)
-    _prepare_out(out, args.force, ["path.png", "error.png"])
-    tr = wfjax.simulate(tuple(args.gains), cfg)
     label = f"Kp={args.gains[0]:g} Ki={args.gains[1]:g} Kd={args.gains[2]:g}"
-    plotting.save(plotting.plot_path(tr, [label]), out / "path.png")
-    plotting.save(plotting.plot_error(tr), out / "error.png")
+    with _output(out, args.force, ["path.png", "error.png"]):
+        with _INTERRUPTS:
+            tr = wfjax.simulate(tuple(args.gains), cfg)
+        plotting.save(plotting.plot_path(tr, [label]), out / "path.png")
+        plotting.save(plotting.plot_error(tr), out / "error.png")
     print(
         f"{cfg.course.preset}, {label}: fitness {tr.summary['fitness']:.4f} ({cfg.simulation.objective}); "
         f"{describe_run(tr.summary, cfg)}"
@@ -216,7 +257,6 @@ def cmd_reproduce(args) -> int:
 
     cfg = _load_only(args)
     out = Path(args.out)
-    _prepare_out(out, args.force, _reproduce.REPORT_FILES)
     if args.seeds < 2:
         raise UsageError(f"--seeds {args.seeds} is invalid: must be at least 2")
     # reproduce runs the paper's ACA against the GA for --generations: say so rather than ignore
@@ -234,8 +274,12 @@ def cmd_reproduce(args) -> int:
         f" --{k} {getattr(args, k)}" for k in ("seeds", "generations") if getattr(args, k) != _DEFAULTS[k]
     )
     command += f" --out {args.out}" + (f" --config {args.config}" if args.config else "")
-    result = _reproduce.reproduce(args.seeds, args.generations, cfg, progress=_progress("aca and ga, seeds"))
-    _reproduce.write_report(result, out, command)
+    with _output(out, args.force, _reproduce.REPORT_FILES):
+        with _INTERRUPTS:
+            result = _reproduce.reproduce(
+                args.seeds, args.generations, cfg, progress=_progress("aca and ga, seeds")
+            )
+        _reproduce.write_report(result, out, command)
     for c in result["claims"]:
         print(
             f"{'holds ' if c['holds'] else 'fails '} {c['claim']}: ACA {c['aca'][0]:.4g}, GA {c['ga'][0]:.4g}"
@@ -312,7 +356,7 @@ def compilation_cache_dir() -> str | None:
 
 
 def main(argv=None) -> int:
-    from wfjax import devices
+    from wfjax import devices, files
 
     devices.use_cpu_cores(warn=False)  # before JAX starts: every core becomes a device
     cache = compilation_cache_dir()
@@ -323,6 +367,16 @@ def main(argv=None) -> int:
         return args.func(args)
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
+    except KeyboardInterrupt:
+        print("wfjax: interrupted (the output folder holds what it held before)", file=sys.stderr)
+        return INTERRUPTED
     except (UsageError, ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as err:
         print(f"wfjax: error: {err}", file=sys.stderr)
         return USAGE_ERROR
+    except files.OutputError as err:
+        print(f"wfjax: error: {err}", file=sys.stderr)
+        return err.exit_code
+    except OSError as err:  # a full disk, a folder that went away while writing
+        where = f": {err.filename}" if err.filename else ""
+        print(f"wfjax: error: could not write{where}: {err.strerror or err}", file=sys.stderr)
+        return IO_ERROR

@@ -1,0 +1,135 @@
+"""The command line under faults: Ctrl-C, a locked or unwritable output folder, a full disk.
+
+Each runs the real command in a subprocess (signals and file systems are involved).
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from wfjax import files
+
+SHORT = ["--generations", "20"]
+
+
+def command(*argv, env=None):
+    env = {**os.environ, "WFJAX_COMPILATION_CACHE": "off", **(env or {})}
+    return subprocess.Popen(
+        [sys.executable, "-m", "wfjax", *argv],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+
+
+def wait_for(proc, text, timeout=120):
+    """Read stdout until a line holds ``text``."""
+    start = time.time()
+    while time.time() - start < timeout:
+        line = proc.stdout.readline()
+        if text in line:
+            return
+        if not line and proc.poll() is not None:
+            break
+    raise AssertionError(f"never printed {text!r}")
+
+
+@pytest.mark.parametrize("moment", ["compile", "run"])
+def test_ctrl_c_exits_130_with_one_line_and_leaves_the_folder_as_it_was(tmp_path, moment):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "result.json").write_text("earlier")  # replaced only by a finished run
+    proc = command("tune", "--out", str(out), "--force", "--generations", "2000")
+    wait_for(proc, "compiling first" if moment == "compile" else "generation")
+    if moment == "compile":
+        time.sleep(0.5)  # inside the compile
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert err.strip() == "wfjax: interrupted (the output folder holds what it held before)"
+    assert sorted(p.name for p in out.iterdir()) == ["result.json"]
+    assert (out / "result.json").read_text() == "earlier"
+
+
+def test_a_second_command_on_a_folder_in_use_fails_at_once(tmp_path):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / files.LOCK).write_text(str(os.getpid()))  # a live process holds it
+    start = time.time()
+    proc = command("tune", "--out", str(out), *SHORT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1
+    assert err.strip() == f"wfjax: error: {out} is in use by another wfjax command (pid {os.getpid()})"
+    assert time.time() - start < 30  # before any compile
+
+
+def test_a_lock_left_by_a_dead_process_is_taken_over(tmp_path):
+    out = tmp_path / "o"
+    out.mkdir()
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    )
+    (out / files.LOCK).write_text(dead.stdout.strip())
+    folder = files.OutputFolder(out, False, ["a.txt"])
+    with folder:
+        (out / "a.txt").write_text("x")
+    assert not (out / files.LOCK).exists()
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_a_read_only_folder_is_refused_before_any_work(tmp_path):
+    out = tmp_path / "ro"
+    out.mkdir()
+    out.chmod(0o500)
+    try:
+        proc = command("tune", "--out", str(out), *SHORT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        out.chmod(0o700)
+    assert proc.returncode == 1
+    assert err.strip().startswith(f"wfjax: error: cannot write to --out {out}")
+
+
+def test_out_below_a_regular_file_is_one_line(tmp_path):
+    (tmp_path / "file").write_text("")
+    proc = command("tune", "--out", str(tmp_path / "file" / "o"), *SHORT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1
+    assert err.strip().startswith(f"wfjax: error: cannot write to --out {tmp_path / 'file' / 'o'}")
+    assert "Traceback" not in err
+
+
+def test_a_failure_while_writing_restores_the_previous_results(tmp_path):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "a.txt").write_text("before")
+    with pytest.raises(OSError, match="No space left"):
+        with files.OutputFolder(out, True, ["a.txt", "b.txt"]):
+            (out / "a.txt").write_text("half")
+            (out / "b.txt").write_text("new")
+            raise OSError(28, "No space left on device")  # what a full disk raises
+    assert (out / "a.txt").read_text() == "before"
+    assert not (out / "b.txt").exists()
+    assert sorted(p.name for p in out.iterdir()) == ["a.txt"]
+
+
+def test_a_full_disk_is_one_line_with_exit_1(tmp_path, monkeypatch, capsys):
+    from wfjax import cli
+
+    def full(path, text):
+        raise OSError(28, "No space left on device", str(path))
+
+    monkeypatch.setattr(files, "write_text", full)
+    code = cli.main(["tune", "--out", str(tmp_path / "o"), "--generations", "3"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert (
+        err.strip()
+        == f"wfjax: error: could not write: {tmp_path / 'o' / 'result.json'}: No space left on device"
+    )
+    assert not (tmp_path / "o" / "result.json").exists()
