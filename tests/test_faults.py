@@ -133,3 +133,26 @@ def test_a_full_disk_is_one_line_with_exit_1(tmp_path, monkeypatch, capsys):
         == f"wfjax: error: could not write: {tmp_path / 'o' / 'result.json'}: No space left on device"
     )
     assert not (tmp_path / "o" / "result.json").exists()
+
+
+def test_a_run_that_cannot_fit_in_memory_is_refused_before_it_runs(monkeypatch):
+    import wfjax
+    from wfjax import driver
+
+    monkeypatch.setattr(driver, "available_memory", lambda: 2**10)  # a machine with 1 KiB free
+    driver._COMPILED.clear()
+    cfg = wfjax.TuneConfig(population=64, generations=2, chunk=2)
+    with pytest.raises(ValueError, match=r"this run needs about .* GiB .* but 0.00 GiB is available: reduce"):
+        wfjax.tune(cfg)
+    driver._COMPILED.clear()  # the refused program must not be the cached one for later tests
+
+
+def test_long_trajectories_are_decimated_for_plotting():
+    import numpy as np
+
+    from wfjax import plotting
+
+    values = np.arange(1_000_003)
+    thin = plotting._thin(values)
+    assert len(thin) <= plotting.MAX_POINTS + 1 and thin[0] == 0 and thin[-1] == values[-1]
+    assert len(plotting._thin(np.arange(500))) == 500  # short ones are drawn whole

@@ -14,6 +14,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import functools
+import os
 import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -89,10 +90,45 @@ def _compiled_chunk(carry, first, args, opt_params, optimizer, objective, length
     executable = _chunk_jit.lower(
         carry, first, args, opt_params, optimizer=optimizer, objective=objective, length=length
     ).compile()
+    check_memory(executable, carry.best_fitness.shape[0])
     _COMPILED[cache_key] = executable
     while len(_COMPILED) > _COMPILED_MAX:  # user functions passed to minimize are new keys each time
         _COMPILED.popitem(last=False)
     return executable, time.perf_counter() - start
+
+
+def available_memory() -> int | None:
+    """Bytes of memory the machine can still give (MemAvailable), None where unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_memory(executable, colonies: int) -> None:
+    """Refuse, before it runs, a compiled chunk that needs more memory than the machine has:
+    XLA's own account of its arguments, outputs and temporaries (the ACA's per-ant one-hot
+    visits, the candidates x scenarios rollouts) against ``available_memory``."""
+    try:
+        stats = executable.memory_analysis()
+        need = stats.temp_size_in_bytes + stats.argument_size_in_bytes + stats.output_size_in_bytes
+    except (AttributeError, NotImplementedError, RuntimeError):
+        return
+    have = available_memory()
+    if have is not None and need > 0.8 * have:
+        gib = 2.0**30
+        raise ValueError(
+            f"this run needs about {need / gib:.2f} GiB (XLA: {stats.temp_size_in_bytes / gib:.2f} GiB of "
+            f"temporaries) but {have / gib:.2f} GiB is available: reduce population x colonies "
+            f"({colonies} colonies now) or robust.samples"
+        )
 
 
 @functools.partial(jax.jit, static_argnames=("optimizer",))

@@ -46,6 +46,22 @@ def plot_course(walls, ax=None, start=None):
     return ax
 
 
+MAX_POINTS = 20_000  # a drawn line keeps at most this many points (a 1e7-step run stays quick)
+
+
+def decimated(n: int) -> slice:
+    """Every k-th of ``n`` points, k the smallest stride that keeps at most ``MAX_POINTS``
+    (the last point kept too: see ``_thin``)."""
+    return slice(None, None, max(1, -(-n // MAX_POINTS)))
+
+
+def _thin(values):
+    values = np.asarray(values)
+    if len(values) <= MAX_POINTS:
+        return values
+    return np.concatenate([values[decimated(len(values))], values[-1:]])
+
+
 def plot_path(trajectories, labels: Sequence[str] | None = None, ax=None, title=None):
     """Path of one or more ``Trajectory`` along the walls (the paper's Fig. 9/10)."""
     trajectories = _as_list(trajectories)
@@ -56,7 +72,7 @@ def plot_path(trajectories, labels: Sequence[str] | None = None, ax=None, title=
         start=(trajectories[0].x[0], trajectories[0].y[0], trajectories[0].theta[0]),
     )
     for tr, label in zip(trajectories, labels, strict=True):
-        (line,) = ax.plot(tr.x, tr.y, linewidth=1.5, label=label)
+        (line,) = ax.plot(_thin(tr.x), _thin(tr.y), linewidth=1.5, label=label)
         if tr.crashed.any():
             k = int(np.argmax(tr.crashed))
             ax.plot(
@@ -73,7 +89,7 @@ def plot_error(trajectories, labels: Sequence[str] | None = None, ax=None, title
     labels = labels or [None] * len(trajectories)
     ax = _axes(ax, (8, 3.5))
     for tr, label in zip(trajectories, labels, strict=True):
-        ax.plot(np.arange(len(tr.error)), tr.error, linewidth=1.0, label=label)
+        ax.plot(_thin(np.arange(len(tr.error))), _thin(tr.error), linewidth=1.0, label=label)
     ax.axhline(0.0, color="grey", linewidth=0.8)
     ax.set_xlabel("step")
     ax.set_ylabel("error (cm)")
