@@ -171,3 +171,15 @@ def test_simulate_has_its_own_default_folder():
     parser = cli.build_parser()
     assert parser.parse_args(["simulate"]).out == "wfjax-simulate"
     assert parser.parse_args(["tune"]).out == "wfjax-out"
+
+
+def test_progress_lines_show_the_rate_and_time_left(capsys, monkeypatch):
+    clock = iter([10.0, 10.5, 11.0])
+    monkeypatch.setattr(cli.time, "perf_counter", lambda: next(clock))
+    report = cli._progress("mmas")
+    for done in (50, 100, 150):
+        report(done, 300, 7.1, 7.2)
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "[mmas] generation  50/300  best 7.1000  mean 7.2"
+    assert lines[1].endswith("10.00 ms/gen, 2.0 s left")  # 0.5 s for 50 generations, 200 to go
+    assert lines[2].endswith("10.00 ms/gen, 1.5 s left")

@@ -13,6 +13,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 
 USAGE_ERROR = 2
@@ -115,10 +116,20 @@ def describe_run(summary: dict, cfg) -> str:
 
 
 def _progress(label):
+    """A progress line per chunk: generation, best and mean, the rate and the time left (the
+    first chunk's rate includes nothing of the compile, which is done before it starts)."""
+    started = {}
+
     def report(done, total, best, mean):
         _INTERRUPTS.check()
+        now = time.perf_counter()
+        first = started.setdefault("at", (now, done))
+        rate = ""
+        if done > first[1]:
+            per = (now - first[0]) / (done - first[1])
+            rate = f"  {1000 * per:.2f} ms/gen, {per * (total - done):.1f} s left"
         print(
-            f"[{label}] generation {done:>{len(str(total))}}/{total}  best {best:.4f}  mean {mean:.4g}",
+            f"[{label}] generation {done:>{len(str(total))}}/{total}  best {best:.4f}  mean {mean:.4g}{rate}",
             flush=True,
         )
 
