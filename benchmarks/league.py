@@ -25,6 +25,7 @@ import argparse
 import json
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import wfjax
@@ -235,7 +236,9 @@ def summarise(runs_by_method):
 
 def band(runs, grid):
     values = np.stack([np.interp(grid, ev, b, left=np.nan) for _, ev, b in runs])
-    return np.nanpercentile(values, [25, 50, 75], axis=0)
+    with warnings.catch_warnings():  # before a method's first batch every seed is NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanpercentile(values, [25, 50, 75], axis=0)
 
 
 def figure(all_runs, path):
