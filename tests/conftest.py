@@ -1,4 +1,5 @@
 import os
+import tempfile
 
 from hypothesis import HealthCheck, settings
 
@@ -10,6 +11,21 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "wfjax"))
 # The command line keeps a persistent compilation cache in the user's cache folder by default;
 # the tests that run it in process must not write there (test_cli checks the default apart).
 os.environ.setdefault("WFJAX_COMPILATION_CACHE", "off")
+
+# The test processes (the xdist workers) share a persistent compilation cache in the temp folder:
+# a rerun of the suite on the same machine loads what the last run compiled (4.8 -> 2.3 min on
+# this 2-core box); a first run on a fresh machine gains little. Results do not change: a cache
+# hit is the same executable.
+_CACHE = os.environ.setdefault(
+    "WFJAX_TEST_XLA_CACHE", os.path.join(tempfile.gettempdir(), f"wfjax-test-xla-{os.getuid()}")
+)
+
+
+def pytest_configure(config):
+    import wfjax
+
+    wfjax.enable_compilation_cache(_CACHE)
+
 
 # A gain set that follows the default L-shaped room for more than one lap, inner and
 # outer corners included, without touching a wall (checked in test_rollout.py).

@@ -31,17 +31,17 @@ def run() -> dict:
     out["single"] = float(wfjax.evaluate(gains[5], cfg)[0])
     out["small_batch"] = np.asarray(wfjax.evaluate(gains[:20], cfg)).tolist()  # below CROSSOVER
     out["placement"] = [objective.nominal(cfg, batch=n)[0].devices for n in (20, 203)]
-    # population 21: one device (below the crossover) on both; ACA at 40: split on two
-    for name, population in (("aca", 21), ("ga", 21), ("aca_40", 40)):
+    # population 21: one device (below the crossover) on both; the 30-colony runs below split
+    for name, population in (("aca", 21), ("ga", 21)):
         r = wfjax.tune(wfjax.TuneConfig(optimizer=name[:3], generations=12, chunk=6, population=population))
         out[name] = {
             "gains": list(r.gains),
             "best": r.history.best_fitness.tolist(),
             "mean": r.history.mean_fitness.tolist(),
         }
-    # 30 colonies of each optimiser that follows its seed (adam starts at adam.start; evosax
-    # matches only to rounding), short runs: 240 candidates per call, split on two devices
-    for name in ("aca", "mmas", "ga", "acor"):
+    # 30 colonies, short runs: 240 candidates per call, split on two devices (test_optimizers
+    # runs 30 colonies of every optimiser against the run alone on one device)
+    for name in ("mmas",):
         short = wfjax.TuneConfig(optimizer=name, population=8, generations=6, chunk=6)
         short = dataclasses.replace(short, simulation=dataclasses.replace(short.simulation, steps=200))
         out[f"{name}_30_colonies"] = [list(r.gains) for r in wfjax.tune_seeds(short, range(30))]

@@ -15,15 +15,24 @@ import wfjax
 HELPER = Path(__file__).with_name("device_run.py")
 
 
-def run_with_devices(count: int) -> dict:
-    proc = subprocess.run(
-        [sys.executable, str(HELPER), str(count)], capture_output=True, text=True, check=True
-    )
-    return json.loads(proc.stdout)
+def run_with_devices(*counts: int) -> list[dict]:
+    """The helper's results with each device count, the processes run side by side."""
+    procs = [
+        subprocess.Popen(
+            [sys.executable, str(HELPER), str(c)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        for c in counts
+    ]
+    outs = []
+    for proc in procs:
+        out, err = proc.communicate()
+        assert proc.returncode == 0, err
+        outs.append(json.loads(out))
+    return outs
 
 
 def test_identical_results_on_one_and_two_devices():
-    one, two = run_with_devices(1), run_with_devices(2)
+    one, two = run_with_devices(1, 2)
     assert (one.pop("devices"), two.pop("devices")) == (1, 2)
     assert (one.pop("ynn_fusion_off"), two.pop("ynn_fusion_off")) == (True, True)  # set by import
     # a batch below devices.CROSSOVER runs on one device; a larger one is split over all

@@ -88,10 +88,9 @@ def test_new_numbers_do_not_recompile_and_share_a_program(name):
     # colonies with different numbers in one program on the simulator: each as if run alone
     short = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, steps=100))
     alone = wfjax.tune(changed_numbers(short, name))
-    both = wfjax.tune_many([short, changed_numbers(short, name)])
-    assert both[1].gains == alone.gains and both[1].fitness == alone.fitness
     # 30 colonies in one program (29 seeds of the defaults, then the changed numbers): the last
-    # is still the run alone, bit for bit (evosax only to rounding: see tests/test_evosax.py)
+    # is still the run alone, bit for bit (evosax only to rounding: see tests/test_evosax.py);
+    # 2 and 3 colonies: test_seeds_vmapped_together_equal_each_seed_alone
     many = wfjax.tune_many(
         [dataclasses.replace(short, seed=s) for s in range(1, 30)] + [changed_numbers(short, name)]
     )

@@ -1,6 +1,7 @@
 """tune / minimize: determinism, chunking, result round trip, the acceptance run."""
 
 import dataclasses
+import functools
 import json
 
 import chex
@@ -94,11 +95,16 @@ def test_default_tune_finishes_a_lap_without_collision_for_seeds_0_to_4():
     assert np.median([r.fitness for r in results]) < hand_picked
 
 
-def _small_result_dict():
+@functools.cache
+def _small_result():
     import jax.numpy as jnp
 
     cfg = wfjax.TuneConfig(population=8, generations=4, chunk=4)
-    return wfjax.minimize(lambda g: jnp.sum(g * g, axis=1), cfg).to_dict()
+    return wfjax.minimize(lambda g: jnp.sum(g * g, axis=1), cfg)
+
+
+def _small_result_dict():
+    return _small_result().to_dict()
 
 
 @pytest.mark.parametrize(
