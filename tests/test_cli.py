@@ -183,3 +183,12 @@ def test_progress_lines_show_the_rate_and_time_left(capsys, monkeypatch):
     assert lines[0] == "[mmas] generation  50/300  best 7.1000  mean 7.2"
     assert lines[1].endswith("10.00 ms/gen, 2.0 s left")  # 0.5 s for 50 generations, 200 to go
     assert lines[2].endswith("10.00 ms/gen, 1.5 s left")
+
+
+def test_an_unwritable_compilation_cache_is_a_warning_not_a_traceback(tmp_path, capsys, monkeypatch):
+    (tmp_path / "file").write_text("")
+    monkeypatch.setenv("WFJAX_COMPILATION_CACHE", str(tmp_path / "file" / "cache"))
+    code, _, err = run(capsys, "simulate", "--gains", "nan", "0", "0")
+    assert code == 2  # the command goes on (here to its own argument error)
+    assert err.splitlines()[0].startswith(f"wfjax: warning: no compilation cache ({tmp_path / 'file' / 'cache'}")
+    assert "Traceback" not in err

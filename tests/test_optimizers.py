@@ -100,6 +100,21 @@ def test_new_numbers_do_not_recompile_and_share_a_program(name):
 
 
 @pytest.mark.parametrize("name", NAMES)
+def test_a_second_run_with_other_numbers_traces_nothing_new(name):
+    # minimize traces fn once to check its output (eval_shape) and once more when it compiles:
+    # two runs that share the program trace it three times; a recompile would make it four.
+    chex.clear_trace_counter()
+
+    @chex.assert_max_traces(n=3)
+    def counted(g):
+        return jnp.sum((g - TARGET) ** 2, axis=1)
+
+    cfg = config(name)
+    wfjax.minimize(counted, cfg)
+    wfjax.minimize(counted, changed_numbers(cfg, name))
+
+
+@pytest.mark.parametrize("name", NAMES)
 def test_nan_fitness_never_becomes_the_best(name):
     # Lower is better towards Kp = 1, but every candidate with Kp > 0.5 scores NaN.
     def trap(g):

@@ -372,7 +372,10 @@ def main(argv=None) -> int:
     devices.use_cpu_cores(warn=False)  # before JAX starts: every core becomes a device
     cache = compilation_cache_dir()
     if cache:
-        devices.enable_compilation_cache(cache)
+        try:
+            devices.enable_compilation_cache(cache)
+        except OSError as err:  # an unwritable cache costs only the compile: say so and go on
+            print(f"wfjax: warning: no compilation cache ({cache}: {err.strerror or err})", file=sys.stderr)
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)
