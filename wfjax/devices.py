@@ -1,8 +1,9 @@
-"""Spreading candidates over every local device with ``jax.sharding``.
+"""Spreading candidates over the local devices (``jax.shard_map``).
 
 On a CPU, XLA runs a fused loop on one core; exposing the cores as host devices
-(``use_cpu_cores``, before JAX starts) and sharding the candidate axis over them uses
-them all. On a GPU the same code shards over the GPUs. With one device nothing changes.
+(``use_cpu_cores``, before JAX starts) and splitting the candidate axis over them uses
+them all (``map_candidates``: one block per device, one gather back). A batch below
+``CROSSOVER`` candidates stays on one device. On a GPU the same code splits over the GPUs.
 Each candidate is computed on its own, so results do not depend on the device count.
 """
 
@@ -149,17 +150,6 @@ def map_candidates(fn, gains: jax.Array, args, count: int | None = None):
     # Whole on every device going in (each takes its block locally) and coming out.
     out = split(jax.lax.with_sharding_constraint(gains, replicated), args)
     return jax.tree_util.tree_map(lambda a: jax.lax.with_sharding_constraint(a, replicated), out)
-
-
-def shard_candidates(x: jax.Array, count: int | None = None) -> jax.Array:
-    """Constrain the leading (candidate) axis to be split over ``count`` local devices
-    (default all)."""
-    devices = _used(count)
-    if len(devices) == 1:
-        return x
-    mesh = Mesh(np.asarray(devices), (AXIS,))
-    spec = PartitionSpec(AXIS, *([None] * (x.ndim - 1)))
-    return jax.lax.with_sharding_constraint(x, NamedSharding(mesh, spec))
 
 
 def enable_compilation_cache(directory) -> None:
