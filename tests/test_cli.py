@@ -190,5 +190,7 @@ def test_an_unwritable_compilation_cache_is_a_warning_not_a_traceback(tmp_path, 
     monkeypatch.setenv("WFJAX_COMPILATION_CACHE", str(tmp_path / "file" / "cache"))
     code, _, err = run(capsys, "simulate", "--gains", "nan", "0", "0")
     assert code == 2  # the command goes on (here to its own argument error)
-    assert err.splitlines()[0].startswith(f"wfjax: warning: no compilation cache ({tmp_path / 'file' / 'cache'}")
+    assert err.splitlines()[0].startswith(
+        f"wfjax: warning: no compilation cache ({tmp_path / 'file' / 'cache'}"
+    )
     assert "Traceback" not in err

@@ -5,7 +5,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 import wfjax
@@ -59,6 +59,7 @@ def test_seeds_in_one_program_match_each_seed_alone_to_rounding():
         )
 
 
+@example(-1.401298464324817e-45)  # a negative denormal: jnp.mod returned it unchanged
 @given(st.floats(-50.0, 50.0, allow_nan=False))
 def test_reflection_maps_the_line_into_the_unit_interval(z):
     x = float(evosax_strategy.reflect(jnp.float32(z)))

@@ -120,7 +120,8 @@ def evosax_params(cfg) -> EvosaxParams:
 def reflect(z):
     """The triangle wave: identity on [0, 1], mirrored at every integer, so R -> [0, 1]."""
     t = jnp.mod(z, 2.0)
-    return jnp.where(t > 1.0, 2.0 - t, t)
+    # the clip only mends rounding (jnp.mod of a tiny negative z can return a negative denormal)
+    return jnp.clip(jnp.where(t > 1.0, 2.0 - t, t), 0.0, 1.0)
 
 
 def finite_fitness(fitness):
