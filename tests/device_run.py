@@ -39,9 +39,10 @@ def run() -> dict:
             "best": r.history.best_fitness.tolist(),
             "mean": r.history.mean_fitness.tolist(),
         }
-    # 30 colonies, short runs: 240 candidates per call, split on two devices (test_optimizers
-    # runs 30 colonies of every optimiser against the run alone on one device)
-    for name in ("mmas",):
+    # 30 colonies of every optimiser that follows its seed (adam starts at adam.start; evosax
+    # matches only to rounding), short runs: 240 candidates per call, split on two devices;
+    # test_optimizers runs 30 colonies of each against the run alone
+    for name in ("aca", "mmas", "ga", "acor"):
         short = wfjax.TuneConfig(optimizer=name, population=8, generations=6, chunk=6)
         short = dataclasses.replace(short, simulation=dataclasses.replace(short.simulation, steps=200))
         out[f"{name}_30_colonies"] = [list(r.gains) for r in wfjax.tune_seeds(short, range(30))]
