@@ -76,3 +76,38 @@ def test_reproduce_writes_a_report(tmp_path, capsys):
     assert "holds" in out or "fails" in out
     code = cli.main(["reproduce", "--seeds", "1", "--out", str(tmp_path / "x")])
     assert code == 2 and "--seeds 1 is invalid" in capsys.readouterr().err
+
+
+def test_an_interrupted_reproduce_resumes_to_the_same_report(tmp_path, capsys, monkeypatch):
+    import json
+
+    from wfjax import api, cli
+
+    args = ["reproduce", "--seeds", "2", "--generations", "4"]
+    assert cli.main([*args, "--out", str(tmp_path / "a")]) == 0
+    capsys.readouterr()
+    real = api.tune_seeds
+
+    def stops_at_the_third_stage(cfg, *a, **k):
+        if cfg.optimizer == "acor":  # the third stage, after the ACA's and the GA's
+            raise KeyboardInterrupt  # as a Ctrl-C reaching Python between stages would
+        return real(cfg, *a, **k)
+
+    monkeypatch.setattr(api, "tune_seeds", stops_at_the_third_stage)
+    out = tmp_path / "b"
+    assert cli.main([*args, "--out", str(out)]) == 130
+    assert "finished stages are kept for --resume" in capsys.readouterr().err
+    assert not (out / "reproduction.md").exists()
+    assert sorted(p.name for p in (out / cli.PARTIAL).iterdir()) == ["aca.json", "ga.json"]
+    monkeypatch.setattr(api, "tune_seeds", real)
+    assert cli.main([*args, "--out", str(out), "--resume"]) == 0
+    assert not (out / cli.PARTIAL).exists()  # cleared once the report is written
+    first, resumed = (json.loads((p / "reproduction.json").read_text()) for p in (tmp_path / "a", out))
+    for name in ("aca", "ga", "acor"):
+        assert resumed[name]["rows"] == first[name]["rows"], name
+        assert resumed[name]["best_fitness"] == first[name]["best_fitness"], name
+    assert resumed["first_round"] == first["first_round"]
+    assert [c["claim"] for c in resumed["claims"]] == [c["claim"] for c in first["claims"]]
+    for a, b in zip(first["claims"], resumed["claims"], strict=True):
+        if "time" not in a["claim"]:  # timings are measured anew for the stage that reran
+            assert a == b, a["claim"]

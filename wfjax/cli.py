@@ -10,6 +10,7 @@ import argparse
 import dataclasses
 import math
 import os
+import shutil
 import signal
 import sys
 import threading
@@ -17,6 +18,7 @@ import time
 from pathlib import Path
 
 USAGE_ERROR = 2
+PARTIAL = ".wfjax-partial"  # reproduce's finished stages, for --resume
 IO_ERROR = 1
 INTERRUPTED = 130
 RESULT_FILES = ["result.json", "convergence.png", "path.png", "error.png"]
@@ -285,12 +287,20 @@ def cmd_reproduce(args) -> int:
         f" --{k} {getattr(args, k)}" for k in ("seeds", "generations") if getattr(args, k) != _DEFAULTS[k]
     )
     command += f" --out {args.out}" + (f" --config {args.config}" if args.config else "")
-    with _output(out, args.force, _reproduce.REPORT_FILES):
+    with _output(out, args.force or args.resume, _reproduce.REPORT_FILES):
+        partial = out / PARTIAL  # finished stages, kept when the command stops early
+        if partial.exists() and not args.resume:
+            shutil.rmtree(partial)
         with _INTERRUPTS:
             result = _reproduce.reproduce(
-                args.seeds, args.generations, cfg, progress=_progress("aca and ga, seeds")
+                args.seeds,
+                args.generations,
+                cfg,
+                checkpoint=partial,
+                stage_progress=lambda name: _progress(f"{name}, {args.seeds} seeds"),
             )
         _reproduce.write_report(result, out, command)
+        shutil.rmtree(partial, ignore_errors=True)
     for c in result["claims"]:
         print(
             f"{'holds ' if c['holds'] else 'fails '} {c['claim']}: ACA {c['aca'][0]:.4g}, GA {c['ga'][0]:.4g}"
@@ -334,6 +344,11 @@ def build_parser() -> argparse.ArgumentParser:
     _common(rep, "wfjax-reproduce")  # `--out docs` writes docs/reproduction.md
     rep.add_argument("--seeds", type=int, default=_DEFAULTS["seeds"], help="number of seeds (default 30)")
     rep.add_argument("--generations", type=int, default=_DEFAULTS["generations"])
+    rep.add_argument(
+        "--resume",
+        action="store_true",
+        help="carry on from the stages an interrupted run finished (same config, seeds, generations)",
+    )
     rep.set_defaults(func=cmd_reproduce)
     sim = sub.add_parser("simulate", help="simulate one gain set and draw its path")
     _common(sim, "wfjax-simulate")  # its own folder: a simulate --force never mixes with a tune
@@ -353,6 +368,10 @@ def _finite_float(text: str) -> float:
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"{text!r} is invalid: must be a finite number")
     return value
+
+
+def argv_has_reproduce(argv) -> bool:
+    return "reproduce" in (sys.argv[1:] if argv is None else argv)
 
 
 def compilation_cache_dir() -> str | None:
@@ -382,7 +401,8 @@ def main(argv=None) -> int:
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
     except KeyboardInterrupt:
-        print("wfjax: interrupted (the output folder holds what it held before)", file=sys.stderr)
+        kept = " (reproduce: its finished stages are kept for --resume)" if argv_has_reproduce(argv) else ""
+        print(f"wfjax: interrupted (the output folder holds what it held before){kept}", file=sys.stderr)
         return INTERRUPTED
     except (UsageError, ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as err:
         print(f"wfjax: error: {err}", file=sys.stderr)

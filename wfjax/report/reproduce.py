@@ -8,6 +8,7 @@ U test, and writes a Markdown report with figures like the paper's.
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from pathlib import Path
 
@@ -17,6 +18,7 @@ from wfjax import api, files
 from wfjax.config import TuneConfig
 from wfjax.report import stats
 from wfjax.report.metrics import corner_metrics, first_within
+from wfjax.results import TuneResult
 
 PAPER = {
     "aca_fitness": 10.2104,
@@ -63,9 +65,49 @@ def first_round_model(cfg: TuneConfig) -> TuneConfig:
     )
 
 
-def reproduce(seeds: int = 30, generations: int = 300, cfg: TuneConfig | None = None, progress=None) -> dict:
+def _stage(checkpoint, key: str, cfg: TuneConfig, seeds: list, run):
+    """``run() -> (results, extra)`` for one stage of the report, or its saved outcome.
+
+    With a ``checkpoint`` folder the stage's results (and ``extra``, its timings) are saved in
+    ``<checkpoint>/<key>.json`` once it finishes and loaded from there by a resumed run, which
+    checks that they are of the same config and seeds. A finished stage's results are the
+    JSON round trip either way, so a resumed report equals an uninterrupted one.
+    """
+    path = None if checkpoint is None else Path(checkpoint) / f"{key}.json"
+    expected = [dataclasses.replace(cfg, seed=s) for s in seeds]
+    if path is not None and path.exists():
+        data = json.loads(files.read_text(path, "checkpoint"))
+        results = [TuneResult.from_dict(d) for d in data["results"]]
+        if [r.config for r in results] != expected:
+            raise ValueError(
+                f"{path} is from another reproduce run (other config or seeds): remove it, or run "
+                "without --resume"
+            )
+        return results, data["extra"]
+    results, extra = run()
+    results = [TuneResult.from_dict(r.to_dict()) for r in results]
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        files.write_text(path, json.dumps({"results": [r.to_dict() for r in results], "extra": extra}))
+    return results, extra
+
+
+def reproduce(
+    seeds: int = 30,
+    generations: int = 300,
+    cfg: TuneConfig | None = None,
+    progress=None,
+    checkpoint=None,
+    stage_progress=None,
+) -> dict:
     """Run the ACA and the GA on seeds 0..seeds-1 and measure each of the paper's claims, on
     ``cfg``'s model and (unless ``cfg`` is it already) on the first round's Euler model.
+
+    Args:
+        checkpoint: a folder where each finished stage (one optimiser on one model) is saved and
+            from which a rerun resumes (``_stage``); None: nothing saved.
+        stage_progress: ``stage name -> progress callback`` (so progress can say which optimiser
+            runs); overrides ``progress``.
 
     Returns:
         dict with per-seed rows, histories and a ``claims`` list (one dict per claim); under
@@ -73,19 +115,28 @@ def reproduce(seeds: int = 30, generations: int = 300, cfg: TuneConfig | None = 
     """
     cfg = dataclasses.replace(TuneConfig() if cfg is None else cfg, generations=generations)
     seed_list = list(range(seeds))
+
+    def _report(name):
+        return stage_progress(name) if stage_progress is not None else progress
+
     out = {"seeds": seeds, "generations": generations, "config": cfg.to_dict()}
     for name in OPTIMIZERS:
-        start = time.perf_counter()
-        results = api.tune_seeds(dataclasses.replace(cfg, optimizer=name), seed_list, progress)
-        wall = time.perf_counter() - start
-        # Per-generation time of one colony: median of 5 runs after a compiling one.
-        timed = dataclasses.replace(cfg, optimizer=name, generations=min(generations, 100))
-        per_generation = [api.tune(timed).timing.ms_per_generation for _ in range(6)][1:]
+        stage_cfg = dataclasses.replace(cfg, optimizer=name)
+
+        def run(stage_cfg=stage_cfg, name=name):
+            start = time.perf_counter()
+            results = api.tune_seeds(stage_cfg, seed_list, _report(name))
+            wall = time.perf_counter() - start
+            # Per-generation time of one colony: median of 5 runs after a compiling one.
+            timed = dataclasses.replace(cfg, optimizer=name, generations=min(generations, 100))
+            per_generation = [api.tune(timed).timing.ms_per_generation for _ in range(6)][1:]
+            return results, {"wall_s": wall, "ms_per_generation": float(np.median(per_generation))}
+
+        results, extra = _stage(checkpoint, name, stage_cfg, seed_list, run)
         out[name] = {
             "rows": _per_seed(results, cfg),
             "best_fitness": np.stack([r.history.best_fitness for r in results]).tolist(),
-            "wall_s": wall,
-            "ms_per_generation": float(np.median(per_generation)),
+            **extra,
         }
         out[name]["results"] = results
     out["claims"] = _claims(out)
@@ -93,7 +144,17 @@ def reproduce(seeds: int = 30, generations: int = 300, cfg: TuneConfig | None = 
     if euler != cfg:
         first = {}
         for name in ("aca", "ga"):
-            results = api.tune_seeds(dataclasses.replace(euler, optimizer=name), seed_list, progress)
+            stage_cfg = dataclasses.replace(euler, optimizer=name)
+            results, _ = _stage(
+                checkpoint,
+                f"first_round_{name}",
+                stage_cfg,
+                seed_list,
+                lambda c=stage_cfg, n=name: (
+                    api.tune_seeds(c, seed_list, _report(f"{n}, first-round model")),
+                    {},
+                ),
+            )
             first[name] = {"rows": _per_seed(results, euler)}
         first["claims"] = _claims(first, timing=False)
         out["first_round"] = first
