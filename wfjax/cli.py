@@ -370,10 +370,6 @@ def _finite_float(text: str) -> float:
     return value
 
 
-def argv_has_reproduce(argv) -> bool:
-    return "reproduce" in (sys.argv[1:] if argv is None else argv)
-
-
 def compilation_cache_dir() -> str | None:
     """Where the command line keeps JAX's persistent compilation cache: ``WFJAX_COMPILATION_CACHE``
     if set (empty or ``off``: no cache), else ``$XDG_CACHE_HOME/wfjax/xla`` (``~/.cache/wfjax/xla``).
@@ -396,12 +392,14 @@ def main(argv=None) -> int:
         except OSError as err:  # an unwritable cache costs only the compile: say so and go on
             print(f"wfjax: warning: no compilation cache ({cache}: {err.strerror or err})", file=sys.stderr)
     try:
+        args = None
         args = build_parser().parse_args(argv)
         return args.func(args)
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
     except KeyboardInterrupt:
-        kept = " (reproduce: its finished stages are kept for --resume)" if argv_has_reproduce(argv) else ""
+        resumable = args is not None and args.func is cmd_reproduce
+        kept = " (reproduce: its finished stages are kept for --resume)" if resumable else ""
         print(f"wfjax: interrupted (the output folder holds what it held before){kept}", file=sys.stderr)
         return INTERRUPTED
     except (UsageError, ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as err:

@@ -88,11 +88,11 @@ def device_count() -> int:
 CROSSOVER = 32
 
 
-def batch_devices(n: int) -> int:
+def batch_devices(n: int | None) -> int:
     """How many devices a batch of ``n`` candidates is split over: one below ``CROSSOVER``,
-    every local device from it on. Results do not depend on it (each candidate is computed
-    on its own; tests/test_devices.py)."""
-    return 1 if n < CROSSOVER else device_count()
+    every local device from it on (and for an unknown size, None). Results do not depend on
+    it (each candidate is computed on its own; tests/test_devices.py)."""
+    return 1 if n is not None and n < CROSSOVER else device_count()
 
 
 def _used(count: int | None) -> list:

@@ -148,7 +148,7 @@ def nominal(cfg, key=None, batch: int | None = None) -> tuple[Objective, tuple]:
     ``precision_scope(cfg)``. ``key`` defaults to ``jax.random.key(cfg.sensor.noise_seed)``.
     ``batch``: the number of candidates per call, which sets the devices used
     (``wfjax.devices.batch_devices``; default: all)."""
-    count = devices.batch_devices(batch) if batch else devices.device_count()
+    count = devices.batch_devices(batch)
     params, static = _nominal_args(
         cfg.course,
         cfg.robot,
@@ -172,7 +172,7 @@ def from_config(cfg, key=None, batch: int | None = None) -> tuple[Objective, tup
     ``precision_scope(cfg)``."""
     if not cfg.robust.samples:
         return nominal(cfg, key, batch)
-    count = devices.batch_devices(batch) if batch else devices.device_count()
+    count = devices.batch_devices(batch)
     stacked, static, keys = _robust_args(cfg, count)
     aggregate, alpha = cfg.robust.aggregate, float(cfg.robust.cvar_alpha)
     return Objective("robust", static, aggregate, alpha, devices=count), (stacked, keys)
