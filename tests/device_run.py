@@ -46,6 +46,9 @@ def run() -> dict:
         short = wfjax.TuneConfig(optimizer=name, population=8, generations=6, chunk=6)
         short = dataclasses.replace(short, simulation=dataclasses.replace(short.simulation, steps=200))
         out[f"{name}_30_colonies"] = [list(r.gains) for r in wfjax.tune_seeds(short, range(30))]
+    # robust: every candidate on 3 scenarios (jittered starts), split on two devices
+    robust = dataclasses.replace(cfg, robust=wfjax.RobustConfig(samples=3, start_jitter=(3.0, 3.0, 0.05)))
+    out["robust"] = np.asarray(wfjax.evaluate(gains[:40], robust)).tolist()
     target = jnp.array([0.2, 0.4, 0.6])
     r = wfjax.minimize(lambda g: jnp.sum((g - target) ** 2, axis=1), cfg)
     out["minimize"] = {"gains": list(r.gains), "fitness": r.fitness}

@@ -36,6 +36,16 @@ def test_robust_fitness_equals_each_scenario_scored_alone(how):
     np.testing.assert_allclose(wfjax.evaluate(CALM, cfg), want, rtol=1e-7)
 
 
+def test_robust_float32_scenario_is_bit_identical_to_scoring_it_alone():
+    # Scenarios are scored one after another with the nominal program, so in float32 too the
+    # worst scenario is exactly a nominal evaluate of that scenario's config (vmapped over
+    # scenarios, the lanes rounded differently and chattering gains moved by up to 8%).
+    cfg = wfjax.TuneConfig(robust=dataclasses.replace(ROBUST, aggregate="worst"))
+    gains = np.random.default_rng(1).uniform(0, 1, (40, 3)).astype(np.float32)
+    per = np.array([wfjax.evaluate(gains, s) for s in _robust.scenarios(cfg)])
+    np.testing.assert_array_equal(wfjax.evaluate(gains, cfg), per.max(0))
+
+
 def test_scenarios_are_drawn_from_the_robust_seed():
     cfg = wfjax.TuneConfig(robust=ROBUST)
     a, b = _robust.scenarios(cfg), _robust.scenarios(cfg)

@@ -73,7 +73,12 @@ class Objective(NamedTuple):
             params, key = args
             return _rollouts(gains, params, self.static, key).fitness
         stacked, keys = args
-        per_scenario = jax.vmap(lambda p, k: _rollouts(gains, p, self.static, k).fitness)(stacked, keys)
+        # One scenario at a time (lax.map), not vmapped: each scenario then runs the very
+        # program of a nominal call, so its result does not depend on the scenario count or
+        # on the device count (vmapped, scenario-dependent numbers became vector lanes and
+        # rounded differently; a robot that grazes a corner turns a last-bit difference into
+        # a different path).
+        per_scenario = jax.lax.map(lambda pk: _rollouts(gains, pk[0], self.static, pk[1]).fitness, (stacked, keys))
         return robust.aggregate(per_scenario, self.aggregate, self.cvar_alpha)
 
     def value_and_gradient(self, gains: jax.Array, args):
