@@ -5,6 +5,7 @@ import re
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 import wfjax
@@ -194,3 +195,33 @@ def test_an_unwritable_compilation_cache_is_a_warning_not_a_traceback(tmp_path, 
         f"wfjax: warning: no compilation cache ({tmp_path / 'file' / 'cache'}"
     )
     assert "Traceback" not in err
+
+
+def test_simulate_animate_writes_a_gif_of_the_run(tmp_path, capsys):
+    from PIL import Image
+
+    from wfjax import plotting
+
+    (tmp_path / "short.toml").write_text("[simulation]\nsteps = 100\n")
+    argv = ["simulate", "--config", tmp_path / "short.toml", "--out", tmp_path / "o", "--animate"]
+    code, out, err = run(capsys, *map(str, argv))
+    assert code == 0, err
+    assert "run.gif" in out
+    frames = plotting.animation_frames(100, 0.05, 10.0, 200)
+    assert len(frames) == 51  # 5 s of simulated time at 10 frames per second
+    with Image.open(tmp_path / "o" / "run.gif") as gif:
+        assert gif.n_frames == len(frames) and gif.size == (720, 324)  # 10 x 4.5 in at 72 dpi
+        assert gif.info["duration"] == 100  # ms per frame: real time
+
+
+@pytest.mark.parametrize(
+    ("steps", "dt", "fps", "cap"), [(800, 0.05, 10.0, 200), (7, 0.05, 10.0, 200), (10, 2.0, 1.0, 5)]
+)
+def test_animation_frames_are_evenly_spaced_and_capped(steps, dt, fps, cap):
+    from wfjax import plotting
+
+    frames = plotting.animation_frames(steps, dt, fps, cap)
+    assert frames[0] == 0 and frames[-1] == steps - 1 and np.all(np.diff(frames) > 0)
+    assert len(frames) == min(cap, steps, int(steps * dt * fps) + 1)
+    with pytest.raises(ValueError, match="fps=0 is invalid"):
+        plotting.animate(None, "x.gif", fps=0)

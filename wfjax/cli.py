@@ -1,4 +1,4 @@
-"""The ``wfjax`` command line: ``tune``, ``compare``, ``reproduce`` and ``simulate``.
+"""The ``wfjax`` command line: ``tune``, ``compare``, ``reproduce``, ``simulate`` and ``export``.
 
 Bad input exits with status 2 and one line on stderr naming the problem; no traceback.
 Results are never overwritten without ``--force``, and every file is written whole.
@@ -185,9 +185,14 @@ def _plot_results(results, labels, out: Path, cfg):
     fig, axes = plt.subplots(
         1, len(results), figsize=(6 * len(results), 5.5), constrained_layout=True, squeeze=False
     )
+    occupancy = plotting.course_map(cfg)
     for ax, tr, result, label in zip(axes[0], trajectories, results, labels, strict=True):
         plotting.plot_path(
-            tr, [format_gains(result.gains, cfg)], ax=ax, title=f"{label}: path along the walls"
+            tr,
+            [format_gains(result.gains, cfg)],
+            ax=ax,
+            title=f"{label}: path along the walls",
+            occupancy=occupancy,
         )
     plotting.save(fig, out / "path.png")
     plotting.save(plotting.plot_error(trajectories, labels), out / "error.png")
@@ -252,16 +257,37 @@ def cmd_simulate(args) -> int:
     cfg = _config(args)
     out = Path(args.out)
     label = f"Kp={args.gains[0]:g} Ki={args.gains[1]:g} Kd={args.gains[2]:g}"
-    with _output(out, args.force, ["path.png", "error.png"]):
+    names = ["path.png", "error.png", *(["run.gif"] if args.animate else [])]
+    with _output(out, args.force, names):
         with _INTERRUPTS:
             tr = wfjax.simulate(tuple(args.gains), cfg)
-        plotting.save(plotting.plot_path(tr, [label]), out / "path.png")
+        occupancy = plotting.course_map(cfg)
+        plotting.save(plotting.plot_path(tr, [label], occupancy=occupancy), out / "path.png")
         plotting.save(plotting.plot_error(tr), out / "error.png")
+        if args.animate:
+            plotting.animate(tr, out / "run.gif", cfg)
     print(
         f"{cfg.course.preset}, {label}: fitness {tr.summary['fitness']:.4f} ({cfg.simulation.objective}); "
         f"{describe_run(tr.summary, cfg)}"
     )
-    print(f"wrote {out / 'path.png'}, {out / 'error.png'}")
+    print(f"wrote {', '.join(str(out / n) for n in names)}")
+    return 0
+
+
+def cmd_export(args) -> int:
+    from wfjax import export, files
+    from wfjax.results import TuneResult
+
+    result = TuneResult.from_json(args.result)
+    text = export.export(result, args.format, units=args.units, node=args.node)
+    if args.out is None:
+        sys.stdout.write(text)
+        return 0
+    target = Path(args.out)
+    if target.exists() and not args.force:
+        raise UsageError(f"{target} exists; use --force to overwrite it")
+    files.write_text(target, text)
+    print(f"wrote {target} ({args.format}, units {args.units})")
     return 0
 
 
@@ -355,7 +381,18 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--gains", type=_finite_float, nargs=3, default=(0.3, 0.0, 0.3), metavar=("KP", "KI", "KD")
     )
+    sim.add_argument(
+        "--animate", action="store_true", help="also write run.gif: the robot driving the course"
+    )
     sim.set_defaults(func=cmd_simulate)
+    exp = sub.add_parser("export", help="write a result's controller for a robot: ROS 2 YAML, C header, JSON")
+    exp.add_argument("result", help="a result.json written by wfjax tune")
+    exp.add_argument("--format", choices=("ros2", "header", "json"), default="ros2")
+    exp.add_argument("--units", choices=("m", "cm"), default="m", help="length unit (default m: SI, as ROS)")
+    exp.add_argument("--node", default="wall_follower", help="ROS 2 node name (ros2 format)")
+    exp.add_argument("--out", help="file to write (default: print to stdout)")
+    exp.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    exp.set_defaults(func=cmd_export)
     return parser
 
 

@@ -116,7 +116,7 @@ class _TuneConfigMethods:
                 f"a pose farther than robot.body_radius = {self.robot.body_radius} cm from every "
                 f"wall (it is {clearance:.3g} cm from the nearest)",
             )
-        if geo.closed:
+        if geo.closed and self.course.map is None:  # a map's start is checked on the map
             verts = geo.walls[geo.followed, 0, :]
             if not _course.point_in_polygon(pose[:2], verts):
                 fail("course.start", tuple(pose.tolist()), "a pose inside the room")
@@ -215,4 +215,8 @@ def load_config(path: str | Path) -> TuneConfig:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ValueError(f"{path}: TOML syntax error: {err}") from None
+    course = data.get("course")
+    if isinstance(course, dict) and isinstance(course.get("map"), str):
+        # a map named in a config file is found beside the file, wherever it is run from
+        course["map"] = str(Path(path).resolve().parent / Path(course["map"]).expanduser())
     return TuneConfig.from_dict(data)

@@ -78,7 +78,9 @@ class Objective(NamedTuple):
         # on the device count (vmapped, scenario-dependent numbers became vector lanes and
         # rounded differently; a robot that grazes a corner turns a last-bit difference into
         # a different path).
-        per_scenario = jax.lax.map(lambda pk: _rollouts(gains, pk[0], self.static, pk[1]).fitness, (stacked, keys))
+        per_scenario = jax.lax.map(
+            lambda pk: _rollouts(gains, pk[0], self.static, pk[1]).fitness, (stacked, keys)
+        )
         return robust.aggregate(per_scenario, self.aggregate, self.cvar_alpha)
 
     def value_and_gradient(self, gains: jax.Array, args):

@@ -6,6 +6,7 @@ Frozen dataclasses that check themselves when built (``wfjax.checks``); units cm
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,10 +22,14 @@ INTEGRATORS = ("exact", "euler")
 @dataclass(frozen=True)
 class CourseConfig:
     """The walls. ``preset`` is one of ``straight``, ``rectangle``, ``l_room`` (default),
-    ``corridor``, or ``custom`` with ``polygon`` (a closed room) or ``polyline`` (an open
-    followed wall), cm. ``extra_walls`` adds segments ``[[x1, y1], [x2, y2]]``. ``start`` is
-    ``(x cm, y cm, theta rad)``; by default the robot starts on the first followed segment,
-    at the setpoint distance, driving with the wall on its right.
+    ``corridor``, ``custom`` with ``polygon`` (a closed room) or ``polyline`` (an open
+    followed wall), cm, or ``map``: the walls of a ROS map_server occupancy map, the YAML
+    file ``map`` (``wfjax.sim.occupancy``; giving ``map`` sets ``preset = "map"``; a relative
+    path in a config file is relative to that file), simplified with a tolerance of
+    ``map_tolerance`` cm (default: half a cell), with ``start`` required and the followed wall
+    the boundary nearest to it. ``extra_walls`` adds segments ``[[x1, y1], [x2, y2]]``.
+    ``start`` is ``(x cm, y cm, theta rad)``; by default the robot starts on the first
+    followed segment, at the setpoint distance, driving with the wall on its right.
     """
 
     preset: str = "l_room"
@@ -32,9 +37,12 @@ class CourseConfig:
     polyline: tuple | None = None
     extra_walls: tuple = ()
     start: tuple | None = None
+    map: str | None = None
+    map_tolerance: float | None = None
 
     def __post_init__(self):
-        choice("course.preset", self.preset, (*_course.PRESETS, "custom"))
+        choice("course.preset", self.preset, (*_course.PRESETS, "custom", "map"))
+        self._check_map()
         if self.preset == "custom":
             if (self.polygon is None) == (self.polyline is None):
                 fail(
@@ -68,9 +76,37 @@ class CourseConfig:
             k = int(np.argmin(lengths))
             fail(f"course.walls[{k}]", walls[k].tolist(), "a segment of non-zero length")
 
+    def _check_map(self) -> None:
+        if self.map is None:
+            if self.preset == "map":
+                fail("course.map", None, "a map_server YAML file when course.preset='map'")
+            if self.map_tolerance is not None:
+                fail("course.map_tolerance", self.map_tolerance, "left out unless course.map is given")
+            return
+        if self.preset not in ("l_room", "map"):  # l_room: the default, i.e. not chosen
+            fail("course.preset", self.preset, "'map' (or left out) when course.map is given")
+        if self.polygon is not None or self.polyline is not None:
+            fail("course.map", self.map, "left out when course.polygon or course.polyline is given")
+        if not isinstance(self.map, (str, os.PathLike)):
+            fail("course.map", self.map, "the path of a map_server YAML file")
+        if self.start is None:
+            fail("course.start", None, "given (x cm, y cm, theta rad in the map's frame) with course.map")
+        if self.map_tolerance is not None:
+            number("course.map_tolerance", self.map_tolerance, 0.0)
+        object.__setattr__(self, "preset", "map")
+        object.__setattr__(self, "map", os.path.abspath(os.fspath(self.map)))
+        start = triple("course.start", self.start, "three finite numbers (x cm, y cm, theta rad)")
+        from wfjax.sim import occupancy
+
+        occupancy.map_course(self.map, start, self.map_tolerance)  # reads and checks it now
+
     def geometry(self, distance: float = 20.0) -> _course.CourseGeometry:
         """Walls, followed wall and default start pose ``distance`` cm off the wall."""
-        if self.preset != "custom":
+        if self.preset == "map":
+            from wfjax.sim import occupancy
+
+            geo = occupancy.map_course(self.map, self.start, self.map_tolerance)[1]
+        elif self.preset != "custom":
             geo = _course.preset_geometry(self.preset, distance)
         elif self.polygon is not None:
             geo = _course.room_geometry(self.polygon, distance)
