@@ -298,6 +298,23 @@ def _check_many(configs) -> list[TuneConfig]:
     return configs
 
 
+def program_key(cfg: TuneConfig) -> tuple:
+    """What decides a colony's compiled program: every field but ``seed`` and the numbers of
+    its optimiser's sections, plus that optimiser's structure. Colonies with equal keys can run
+    together in one ``tune_many`` call (``wfjax.study`` groups them by it)."""
+    names = optimizers.stages(cfg.optimizer)
+    rest = tuple(
+        (f.name, getattr(cfg, f.name))
+        for f in dataclasses.fields(TuneConfig)
+        if f.name not in ("seed", *names)
+    )
+    structure = tuple(
+        optimizers.make(driver.stage_configs([cfg], name, first=index == 0)[0])
+        for index, name in enumerate(names)
+    )
+    return rest + structure
+
+
 def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
     """Tune one colony per configuration, all in one compiled program.
 

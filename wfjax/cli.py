@@ -1,4 +1,5 @@
-"""The ``wfjax`` command line: ``tune``, ``compare``, ``reproduce``, ``simulate`` and ``export``.
+"""The ``wfjax`` command line: ``tune``, ``compare``, ``reproduce``, ``simulate``, ``export``
+and ``study``.
 
 Bad input exits with status 2 and one line on stderr naming the problem; no traceback.
 Results are never overwritten without ``--force``, and every file is written whole.
@@ -338,6 +339,75 @@ def cmd_reproduce(args) -> int:
 _DEFAULTS = {"seeds": 30, "generations": 300}
 
 
+def cmd_study(args) -> int:
+    if args.report:
+        if args.study is not None:
+            raise UsageError("wfjax study --report DIR takes no study file")
+        from wfjax.report import study as _report
+
+        print(f"wrote {_report.write_report(args.report)}")
+        return 0
+    if args.study is None:
+        raise UsageError("wfjax study needs a study file (or --report DIR)")
+    distributed = _start_processes(args)
+    from wfjax import study as _study
+
+    study = _study.load_study(args.study)  # validated whole before anything runs
+    import jax
+
+    me = jax.process_index()
+    if me == 0:
+        print(
+            f"study: {len(study)} colonies ({len(study.combinations)} combinations x "
+            f"{len(study.seeds)} seeds) "
+            f"in {len(study.batches())} batches of up to {study.batch}"
+            + (f", on {jax.process_count()} processes" if distributed else "")
+            + "; each new program compiles first",
+            flush=True,
+        )
+    try:
+        with _INTERRUPTS:
+            table = _study.run_study(
+                study, args.out, resume=args.resume, force=args.force, progress=_flush_print,
+                check=_INTERRUPTS.check,
+            )  # fmt: skip
+    finally:
+        if distributed:
+            jax.distributed.shutdown()
+    if me == 0:
+        print(f"wrote {table} and {Path(args.out) / _study.STUDY}; report: wfjax study --report {args.out}")
+    return 0
+
+
+def _flush_print(line: str) -> None:
+    print(line, flush=True)
+
+
+def _start_processes(args) -> bool:
+    """``--cores`` and ``jax.distributed`` for a study, before JAX starts; whether distributed."""
+    from wfjax import devices
+
+    if args.cores is not None:
+        if args.cores < 1:
+            raise UsageError(f"--cores {args.cores} is invalid: must be >= 1")
+        devices.request_cpu_cores(args.cores)
+    given = [args.coordinator is not None, args.num_processes is not None, args.process_id is not None]
+    if not any(given):
+        return False
+    if not all(given):
+        raise UsageError("--coordinator, --num-processes and --process-id go together")
+    if args.num_processes < 1 or not 0 <= args.process_id < args.num_processes:
+        raise UsageError(
+            f"--process-id {args.process_id} --num-processes {args.num_processes} is invalid: "
+            "must be 0 <= process id < number of processes"
+        )
+    import jax
+
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(args.coordinator, num_processes=args.num_processes, process_id=args.process_id)
+    return True
+
+
 def _load_only(args):
     import wfjax
 
@@ -393,6 +463,17 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--out", help="file to write (default: print to stdout)")
     exp.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     exp.set_defaults(func=cmd_export)
+    st = sub.add_parser("study", help="a grid of settings x seeds, resumable, on one or many processes")
+    st.add_argument("study", nargs="?", help="study file (TOML: seeds, batch, base, axes)")
+    st.add_argument("--out", default="wfjax-study", help="output folder (default: wfjax-study)")
+    st.add_argument("--resume", action="store_true", help="keep the finished batches in --out, run the rest")
+    st.add_argument("--force", action="store_true", help="start over, replacing the study in --out")
+    st.add_argument("--report", metavar="DIR", help="write DIR/report.md and figures from a study's table")
+    st.add_argument("--cores", type=int, help="CPU cores (JAX devices) this process uses (default: all)")
+    st.add_argument("--coordinator", metavar="HOST:PORT", help="jax.distributed: process 0's address")
+    st.add_argument("--num-processes", type=int, help="jax.distributed: how many processes in all")
+    st.add_argument("--process-id", type=int, help="jax.distributed: this process's number, 0 writes")
+    st.set_defaults(func=cmd_study)
     return parser
 
 
@@ -421,7 +502,7 @@ def compilation_cache_dir() -> str | None:
 def main(argv=None) -> int:
     from wfjax import devices, files
 
-    devices.use_cpu_cores(warn=False)  # before JAX starts: every core becomes a device
+    devices.request_cpu_cores(warn=False)  # before JAX starts: every core becomes a device
     cache = compilation_cache_dir()
     if cache:
         try:

@@ -215,8 +215,13 @@ def load_config(path: str | Path) -> TuneConfig:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ValueError(f"{path}: TOML syntax error: {err}") from None
+    return TuneConfig.from_dict(resolve_paths(data, Path(path).resolve().parent))
+
+
+def resolve_paths(data: dict, folder: Path) -> dict:
+    """A config dict with its relative file paths (``course.map``) made relative to ``folder``
+    (the config file's), so that a file named in a config is found wherever it is run from."""
     course = data.get("course")
     if isinstance(course, dict) and isinstance(course.get("map"), str):
-        # a map named in a config file is found beside the file, wherever it is run from
-        course["map"] = str(Path(path).resolve().parent / Path(course["map"]).expanduser())
-    return TuneConfig.from_dict(data)
+        data = {**data, "course": {**course, "map": str(Path(folder) / Path(course["map"]).expanduser())}}
+    return data

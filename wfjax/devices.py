@@ -63,8 +63,15 @@ def use_cpu_cores(count: int | None = None, warn: bool = True) -> int:
     Ignored when JAX's default backend is not the CPU.
 
     Returns:
-        The number of local devices JAX will use.
+        The number of local devices JAX will use (asking starts JAX's backend).
     """
+    request_cpu_cores(count, warn)
+    return jax.local_device_count()
+
+
+def request_cpu_cores(count: int | None = None, warn: bool = True) -> None:
+    """``use_cpu_cores`` without starting JAX's backend: a later call (or
+    ``jax.distributed.initialize``) can still change the setting."""
     count = count or os.cpu_count() or 1
     use_cpu_flags()
     try:
@@ -73,9 +80,8 @@ def use_cpu_cores(count: int | None = None, warn: bool = True) -> int:
         if warn:
             warnings.warn(
                 "wfjax.use_cpu_cores: JAX has already started; keeping its devices",
-                stacklevel=2,
+                stacklevel=3,
             )
-    return jax.local_device_count()
 
 
 def device_count() -> int:

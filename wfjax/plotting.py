@@ -305,3 +305,40 @@ def animate(trajectory, path, cfg=None, fps: float = 10.0, max_frames: int = 200
             tmp, format="GIF", save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0
         )
     return frames
+
+
+def plot_boxes(groups: dict, ax=None, title=None, xlabel=None, ylabel=None, log=False):
+    """Box plot (median, quartiles, 1.5 IQR whiskers, outliers) of each group's values.
+
+    Args:
+        groups: label -> (n,) values, drawn left to right in the dict's order.
+    """
+    ax = _axes(ax, (max(4.0, 1.0 + 0.8 * len(groups)), 4))
+    ax.boxplot(
+        [np.asarray(v, dtype=np.float64) for v in groups.values()], tick_labels=[str(k) for k in groups]
+    )
+    if log:
+        ax.set_yscale("log")
+    ax.set_xlabel(xlabel or "")
+    ax.set_ylabel(ylabel or "")
+    ax.set_title(title or "")
+    return ax
+
+
+def plot_heatmap(matrix, row_labels, col_labels, ax=None, title=None, xlabel=None, ylabel=None, fmt=".3g"):
+    """A (rows, cols) matrix as colours with its values written in the cells (lower: darker)."""
+    matrix = np.asarray(matrix, dtype=np.float64)
+    ax = _axes(ax, (1.5 + 1.1 * matrix.shape[1], 1.2 + 0.7 * matrix.shape[0]))
+    image = ax.imshow(matrix, cmap="viridis", aspect="auto")
+    ax.figure.colorbar(image, ax=ax)
+    ax.set_xticks(range(len(col_labels)), [str(c) for c in col_labels])
+    ax.set_yticks(range(len(row_labels)), [str(r) for r in row_labels])
+    middle = np.nanmean(matrix) if np.isfinite(matrix).any() else 0.0
+    for (i, j), value in np.ndenumerate(matrix):
+        ax.text(
+            j, i, format(value, fmt), ha="center", va="center", color="white" if value < middle else "black"
+        )
+    ax.set_xlabel(xlabel or "")
+    ax.set_ylabel(ylabel or "")
+    ax.set_title(title or "")
+    return ax

@@ -1,0 +1,192 @@
+"""Studies: expansion and validation, the table against colonies run alone, resume, two
+processes under jax.distributed, the report."""
+
+import csv
+import json
+import os
+import re
+import socket
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import wfjax
+from wfjax import cli, study
+from wfjax.report import study as report
+
+BASE = {"generations": 6, "chunk": 6, "population": 8, "simulation": {"steps": 300}}
+SMALL = {"seeds": [4, 9, 11], "batch": 4, "base": BASE, "axes": {"aca.beta": [1.0, 5.0]}}
+STUDY_TOML = """seeds = [4, 9, 11]
+batch = 4
+[base]
+generations = 6
+chunk = 6
+population = 8
+[base.simulation]
+steps = 300
+[axes]
+"aca.beta" = [1.0, 5.0]
+"""
+TIMING = set(study.TIMING)
+
+
+def rows(path) -> list[dict]:
+    """The table's rows without the timing columns (which differ between runs)."""
+    with open(path) as f:
+        return [{k: v for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("study") / "whole"
+    return study.run_study(study.study_from_dict(SMALL), out, progress=None)
+
+
+def test_grid_order_groups_and_columns():
+    s = study.study_from_dict(
+        {
+            "seeds": 2,
+            "batch": 3,
+            "base": BASE,
+            "axes": {"course.preset": ["l_room", "rectangle"], "aca.beta": [1.0, 2.0]},
+        }
+    )
+    assert len(s) == 8 and s.seeds == (0, 1)
+    assert s.columns[:4] == ["colony", "course.preset", "aca.beta", "seed"]
+    assert "final_fitness" in s.columns
+    assert [s.values(c) for c in (0, 2, 4, 7)] == [
+        ("l_room", 1.0),
+        ("l_room", 2.0),
+        ("rectangle", 1.0),
+        ("rectangle", 2.0),
+    ]
+    assert s.config(3).aca.beta == 2.0 and s.config(3).seed == 1 and s.config(5).course.preset == "rectangle"
+    # aca.beta is a traced number: one program per course, cut into batches of 3 (the last padded)
+    assert [(b.members, b.size) for b in s.batches()] == [([0, 1, 2], 3), ([3], 3), ([4, 5, 6], 3), ([7], 3)]
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"seeds": 2, "axis": {}}, "unknown study key 'axis'; did you mean 'axes'?"),
+        ({"axes": {"aca.betta": [1.0]}}, "unknown field 'aca.betta'; did you mean 'aca.beta'?"),
+        ({"axes": {"acca.beta": [1.0]}}, "unknown section in 'acca.beta'; did you mean 'aca.beta'?"),
+        ({"axes": {"seed": [1, 2]}}, "'seed' is not an axis"),
+        ({"axes": {"populaton": [8]}}, "unknown field 'populaton'; did you mean 'population'?"),
+        ({"axes": {"aca.beta": []}}, "axes.'aca.beta'=[] is invalid: must be a non-empty list"),
+        ({"axes": {"aca.beta": [1.0, 1.0]}}, "must be distinct values"),
+        ({"seeds": 0}, "seeds=0 is invalid"),
+        ({"seeds": [1, 1]}, "seeds=[1, 1] is invalid: must be distinct seeds"),
+        ({"seeds": [-1]}, "seeds[0]=-1 is invalid"),
+        ({"batch": 0}, "batch=0 is invalid"),
+        ({"base": 3}, "base=3 is invalid"),
+        (
+            {"axes": {"course.preset": ["l_room"], "aca.beta": [1.0, -2.0]}},
+            "the combination course.preset='l_room', aca.beta=-2.0 is invalid: aca.beta=-2.0 is invalid",
+        ),
+        ({"base": {"generatons": 3}}, "unknown key 'generatons'; did you mean 'generations'?"),
+    ],
+)
+def test_a_bad_study_is_refused_before_anything_runs(data, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        study.study_from_dict(data)
+
+
+def test_the_table_holds_each_colony_as_if_it_ran_alone(uninterrupted):
+    table = rows(uninterrupted)
+    assert [int(r["colony"]) for r in table] == list(range(6))
+    assert [r["seed"] for r in table] == ["4", "9", "11"] * 2
+    assert [r["aca.beta"] for r in table] == ["1.0"] * 3 + ["5.0"] * 3
+    # colony 5 ran in the padded second batch, colony 1 in the first: each equals its run alone
+    for colony in (1, 5):
+        alone = wfjax.tune(study.study_from_dict(SMALL).config(colony))
+        row = table[colony]
+        assert float(row["final_fitness"]) == alone.fitness
+        assert (float(row["kp"]), float(row["ki"]), float(row["kd"])) == alone.gains
+        assert int(row["crashed"]) == int(alone.summary["crashed"])
+    stored = json.loads((uninterrupted.parent / study.STUDY).read_text())
+    assert stored["axes"] == {"aca.beta": [1.0, 5.0]} and stored["versions"]["wfjax"] == wfjax.__version__
+
+
+def test_interrupted_and_resumed_gives_the_same_table(uninterrupted, tmp_path):
+    s = study.study_from_dict(SMALL)
+    out = tmp_path / "resumed"
+    study.run_study(s, out, progress=None, stop_after=1)  # as if stopped after the first batch
+    assert len(rows(out / study.TABLE)) == 4
+    with open(out / study.TABLE, "a") as f:
+        f.write("4,5.0,4,7.1")  # a torn line: the process died while writing
+    with pytest.raises(wfjax.files.OutputError, match="already holds a study"):
+        study.run_study(s, out, progress=None)  # neither --resume nor --force
+    lines = []
+    study.run_study(s, out, resume=True, progress=lines.append)
+    assert rows(out / study.TABLE) == rows(uninterrupted)
+    assert lines == [
+        "[study] batch 2/2: 6/6 colonies, " + lines[0].split("colonies, ")[1]
+    ]  # only the rest ran
+    other = study.study_from_dict({**SMALL, "seeds": [4, 9]})
+    with pytest.raises(ValueError, match="holds another study than this one"):
+        study.run_study(other, out, resume=True, progress=None)
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("localhost", 0))
+        return sock.getsockname()[1]
+
+
+def test_two_processes_under_jax_distributed_give_the_same_table(uninterrupted, tmp_path):
+    path = tmp_path / "small.toml"
+    path.write_text(STUDY_TOML)
+    out = tmp_path / "two"
+    port = free_port()
+    env = {**os.environ, "WFJAX_COMPILATION_CACHE": os.environ.get("WFJAX_TEST_XLA_CACHE", "off")}
+    command = [sys.executable, "-m", "wfjax", "study", str(path), "--out", str(out), "--cores", "1"]
+    procs = [
+        subprocess.Popen(
+            [*command, "--coordinator", f"localhost:{port}", "--num-processes", "2", "--process-id", str(i)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        for i in range(2)
+    ]
+    outputs = [p.communicate(timeout=300) for p in procs]
+    for proc, (_, stderr) in zip(procs, outputs, strict=True):
+        assert proc.returncode == 0, stderr[-2000:]
+    assert "on 2 processes" in outputs[0][0] and "[study] batch 2/2" in outputs[0][0]
+    assert "study" not in outputs[1][0]  # process 0 alone reports
+    assert rows(out / study.TABLE) == rows(uninterrupted)  # row for row
+    with open(out / study.TABLE) as f:
+        batches = [r["batch"] for r in csv.DictReader(f)]
+    assert batches == ["0"] * 4 + ["1"] * 2
+
+
+def test_report_medians_and_figures(uninterrupted, capsys):
+    folder = uninterrupted.parent
+    code = cli.main(["study", "--report", str(folder)])
+    assert code == 0, capsys.readouterr().err
+    text = (folder / "report.md").read_text()
+    table = rows(uninterrupted)
+    for beta in ("1.0", "5.0"):
+        fitness = [float(r["final_fitness"]) for r in table if r["aca.beta"] == beta]
+        assert f"| {beta} | 3 | {np.median(fitness):.5g} |" in text
+    assert (folder / "axis-aca_beta.png").stat().st_size > 0
+    summary = report.axis_summary(study.read_table(folder), json.loads((folder / study.STUDY).read_text()))
+    assert summary["aca.beta"]["1.0"]["n"] == 3
+
+
+def test_study_command_errors(tmp_path, capsys):
+    code = cli.main(["study"])
+    assert code == 2 and "needs a study file" in capsys.readouterr().err
+    code = cli.main(["study", "--report", str(tmp_path / "none")])
+    assert code == 2 and "study file (study.json) not found" in capsys.readouterr().err
+    (tmp_path / "bad.toml").write_text('[axes]\n"aca.beta" = [1.0, -1.0]\n')
+    code = cli.main(["study", str(tmp_path / "bad.toml"), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and "the combination aca.beta=-1.0 is invalid" in err and "\n" not in err.strip()
+    assert not (tmp_path / "o").exists()  # refused before anything was made
+    code = cli.main(["study", str(tmp_path / "bad.toml"), "--coordinator", "localhost:1"])
+    assert code == 2 and "go together" in capsys.readouterr().err
