@@ -343,6 +343,9 @@ def cmd_study(args) -> int:
     if args.report:
         if args.study is not None:
             raise UsageError("wfjax study --report DIR takes no study file")
+        import matplotlib
+
+        matplotlib.use("Agg")
         from wfjax.report import study as _report
 
         print(f"wrote {_report.write_report(args.report)}")

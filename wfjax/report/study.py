@@ -50,9 +50,6 @@ def write_report(folder) -> Path:
         FileNotFoundError: the folder holds no study (``results.csv``, ``study.json``).
         ValueError: the table has no rows yet.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from wfjax import plotting
