@@ -60,32 +60,26 @@ def test_corner_metrics_on_a_known_run():
     )
 
 
-def test_reproduce_writes_a_report(tmp_path, capsys):
-    from wfjax import cli
-
-    code = cli.main(["reproduce", "--seeds", "3", "--generations", "12", "--out", str(tmp_path)])
-    out, err = capsys.readouterr()
-    assert code == 0, err
-    report = (tmp_path / "reproduction.md").read_text()
-    assert f"Made by `wfjax reproduce --seeds 3 --generations 12 --out {tmp_path}`" in report
-    for claim in ("final fitness", "stabilises", "corners", "time per generation"):
-        assert claim in report
-    assert "## The same claims under the first round's model" in report
-    for name in _reproduce.REPORT_FILES:
-        assert (tmp_path / name).stat().st_size > 0
-    assert "holds" in out or "fails" in out
-    code = cli.main(["reproduce", "--seeds", "1", "--out", str(tmp_path / "x")])
-    assert code == 2 and "--seeds 1 is invalid" in capsys.readouterr().err
-
-
-def test_an_interrupted_reproduce_resumes_to_the_same_report(tmp_path, capsys, monkeypatch):
+def test_reproduce_writes_a_report_and_an_interrupted_one_resumes_to_it(tmp_path, capsys, monkeypatch):
+    # One uninterrupted run (its report checked), then one stopped after two stages and resumed.
     import json
 
     from wfjax import api, cli
 
     args = ["reproduce", "--seeds", "2", "--generations", "4"]
-    assert cli.main([*args, "--out", str(tmp_path / "a")]) == 0
-    capsys.readouterr()
+    code = cli.main([*args, "--out", str(tmp_path / "a")])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    report = (tmp_path / "a" / "reproduction.md").read_text()
+    assert f"Made by `wfjax reproduce --seeds 2 --generations 4 --out {tmp_path / 'a'}`" in report
+    for claim in ("final fitness", "stabilises", "corners", "time per generation"):
+        assert claim in report
+    assert "## The same claims under the first round's model" in report
+    for name in _reproduce.REPORT_FILES:
+        assert (tmp_path / "a" / name).stat().st_size > 0
+    assert "holds" in out or "fails" in out
+    code = cli.main(["reproduce", "--seeds", "1", "--out", str(tmp_path / "x")])
+    assert code == 2 and "--seeds 1 is invalid" in capsys.readouterr().err
     real = api.tune_seeds
 
     def stops_at_the_third_stage(cfg, *a, **k):
