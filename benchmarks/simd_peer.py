@@ -7,9 +7,12 @@ typed array, no float64 literal mixing in), branch-free per candidate (masks and
 instead of ``continue``), one division per ray-wall pair, ``fastmath``, ``cache=True``, and
 blocks of candidates spread over the cores with ``prange``. Wide vectors: set
 ``NUMBA_CPU_FEATURES`` / ``NUMBA_CPU_NAME`` for the host (the benchmark does, and reports it).
-Its weak spot: numba from pip has no SVML here, so ``math.cos``/``math.sin`` stay scalar libm
-calls inside the candidate loop; a hand-written polynomial sincos (Cody-Waite reduction, Taylor
-to degree 16) was tried and ran slower (2.9 against 1.9 ms at 50 candidates, float32).
+It computes the heading as wfjax does: the cosine and sine of the heading are carried per
+candidate and rotated by each step's turn (and each Gauss node's), with the short Taylor
+polynomial of ``wfjax.sim.robot.small_angle_cos_sin`` (no range reduction: every turn of the
+default robot is below 0.6 rad), so the step has no ``math.cos``/``math.sin`` at all (numba
+from pip has no SVML here: those were scalar libm calls that kept the loop from vectorising;
+a general polynomial sincos with Cody-Waite reduction ran slower still).
 
 It implements wfjax's default model (``integrator = "exact"``, motor lag, turn effort, one plant
 sub-step per control period, the ``mse`` objective, no sensor noise) and is checked against wfjax
@@ -23,7 +26,21 @@ import math
 import numpy as np
 
 from wfjax.sim import plant_substeps, wall_arrays
-from wfjax.sim.robot import lag_coefficients, lag_nodes
+from wfjax.sim.robot import SMALL_TURN, lag_coefficients, lag_nodes
+
+# Taylor coefficients of small_angle_cos_sin: cos a2^1..a2^5, sin a2^1..a2^5
+POLY = (
+    -1 / 2,
+    1 / 24,
+    -1 / 720,
+    1 / 40320,
+    -1 / 3628800,
+    -1 / 6,
+    1 / 120,
+    -1 / 5040,
+    1 / 362880,
+    -1 / 39916800,
+)
 
 BLOCK = 64  # candidates per SIMD block (a multiple of the widest vector)
 # indices into the scalars array
@@ -43,6 +60,8 @@ def simd_params(cfg, dtype=np.float32) -> dict:
         )
     if s.noise_std > 0:
         raise ValueError("the SIMD peer has no sensor noise")
+    if 2.0 * r.wheel_radius * r.max_wheel_speed / r.wheel_base * m.dt > SMALL_TURN:
+        raise ValueError("the SIMD peer needs every turn of a step below robot.SMALL_TURN")
     geo = cfg.geometry
     w = wall_arrays(geo)
     worst_error = max(s.max_range - c.setpoint, c.setpoint)
@@ -83,6 +102,7 @@ def simd_params(cfg, dtype=np.float32) -> dict:
         "walls": walls.astype(dtype),  # (8, W)
         "rays": np.stack([np.cos(angles), np.sin(angles)]).astype(dtype),  # (2, R)
         "nodes": np.asarray(lag_nodes(r.motor_tau, m.dt)).T.astype(dtype),  # (4, 3)
+        "poly": np.asarray(POLY).astype(dtype),  # (10,)
         "scalars": scalars.astype(dtype),
     }
 
@@ -91,7 +111,7 @@ def _kernel():
     import numba
 
     @numba.njit(parallel=True, fastmath=True, cache=True)
-    def run(gains, walls, rays, nodes, sc):
+    def run(gains, walls, rays, nodes, poly, sc):
         n = gains.shape[1]
         blocks = (n + BLOCK - 1) // BLOCK
         out = np.empty(n, dtype=gains.dtype)
@@ -100,7 +120,8 @@ def _kernel():
         for b in numba.prange(blocks):
             lo = b * BLOCK
             m = min(BLOCK, n - lo)
-            # per-candidate state, one row per quantity: x y th wr wl I prev D alive arc progress cost
+            # per-candidate state, one row per quantity:
+            # x y th wr wl I prev D alive arc progress cost cos(th) sin(th)
             st = np.zeros((16, BLOCK), dtype=gains.dtype)
             tmp = np.zeros((8, BLOCK), dtype=gains.dtype)
             kp, ki, kd = gains[0, lo : lo + m], gains[1, lo : lo + m], gains[2, lo : lo + m]
@@ -108,6 +129,7 @@ def _kernel():
                 st[0, i], st[1, i], st[2, i] = sc[X0], sc[Y0], sc[TH0]
                 st[3, i] = st[4, i] = sc[SPEED] / sc[RADIUS]
                 st[8, i] = one
+                st[12, i], st[13, i] = math.cos(sc[TH0]), math.sin(sc[TH0])
             for t in range(-1, steps):  # t = -1: the start pose's arc position and error
                 # nearest wall (all) and nearest followed wall's arc position
                 for i in range(m):
@@ -136,8 +158,8 @@ def _kernel():
                     st[10, i] += delta if (alive and t >= 0) else zero
                     st[9, i] = tmp[2, i]
                     st[8, i] = one if (alive or t < 0) else zero
-                    tmp[3, i] = math.cos(st[2, i])
-                    tmp[4, i] = math.sin(st[2, i])
+                    tmp[3, i] = st[12, i]
+                    tmp[4, i] = st[13, i]
                     tmp[5, i] = sc[MAX_RANGE]
                 for a in range(num_rays):
                     rc, rs = rays[0, a], rays[1, a]
@@ -174,17 +196,32 @@ def _kernel():
                     w_c = live * sc[RADIUS] * (cr - cl) / sc[BASE]
                     v_g = live * half * sc[RADIUS] * (gr + gl)
                     w_g = live * sc[RADIUS] * (gr - gl) / sc[BASE]
-                    th = st[2, i]
+                    ch, sh = st[12, i], st[13, i]
                     dxs = zero
                     dys = zero
-                    for q in range(3):
-                        heading = th + w_c * nodes[0, q] + w_g * nodes[3, q]
-                        speed = nodes[1, q] * (v_c + v_g * nodes[2, q])
-                        dxs += speed * math.cos(heading)
-                        dys += speed * math.sin(heading)
+                    for q in range(4):  # the three Gauss nodes, then the step's whole turn
+                        a = (
+                            w_c * nodes[0, q] + w_g * nodes[3, q]
+                            if q < 3
+                            else (w_c + w_g * sc[MEAN]) * sc[DT]
+                        )
+                        a2 = a * a
+                        ca = one + a2 * (
+                            poly[0] + a2 * (poly[1] + a2 * (poly[2] + a2 * (poly[3] + a2 * poly[4])))
+                        )
+                        sa = a * (
+                            one
+                            + a2 * (poly[5] + a2 * (poly[6] + a2 * (poly[7] + a2 * (poly[8] + a2 * poly[9]))))
+                        )
+                        if q < 3:
+                            speed = nodes[1, q] * (v_c + v_g * nodes[2, q])
+                            dxs += speed * (ch * ca - sh * sa)
+                            dys += speed * (sh * ca + ch * sa)
+                        else:
+                            st[12, i], st[13, i] = ch * ca - sh * sa, sh * ca + ch * sa
+                            st[2, i] += a
                     st[0, i] += sc[DT] * dxs
                     st[1, i] += sc[DT] * dys
-                    st[2, i] = th + (w_c + w_g * sc[MEAN]) * sc[DT]
                     st[3, i] = cr + gr * sc[DECAY] if alive else st[3, i]
                     st[4, i] = cl + gl * sc[DECAY] if alive else st[4, i]
                     st[11, i] += (error * error + sc[EFFORT] * u * u) if alive else sc[CRASH_COST]
@@ -211,6 +248,7 @@ def simd_fitness(gains: np.ndarray, params: dict) -> np.ndarray:
         params["walls"],
         params["rays"],
         params["nodes"],
+        params["poly"],
         params["scalars"],
     )
 

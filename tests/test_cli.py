@@ -23,6 +23,7 @@ def test_tune_writes_result_and_figures_and_refuses_to_overwrite(tmp_path, capsy
     code, out, err = run(capsys, "tune", "--generations", "4", "--out", str(out_dir), "--seed", "2")
     assert code == 0, err
     assert "[aca] generation 4/4" in out and "Kp=" in out and "ms per generation" in out
+    assert "compiling first" in out and "of run (estimated)" in out  # a time estimate up front
     assert "on the straights: turn command on its clamp" in out  # the diagnostics line
     for name in cli.RESULT_FILES:
         assert (out_dir / name).stat().st_size > 0
@@ -225,3 +226,23 @@ def test_animation_frames_are_evenly_spaced_and_capped(steps, dt, fps, cap):
     assert len(frames) == min(cap, steps, int(steps * dt * fps) + 1)
     with pytest.raises(ValueError, match="fps=0 is invalid"):
         plotting.animate(None, "x.gif", fps=0)
+
+
+def test_run_time_estimate_by_hand():
+    import dataclasses
+
+    from wfjax import devices, driver
+
+    cfg = wfjax.TuneConfig(generations=10)
+    pairs = len(cfg.sensor.angles) * len(cfg.geometry.walls)  # 7 rays x 6 walls
+    per_step = (driver.STEP_NS + driver.PAIR_NS * pairs) * 1e-9
+    spread = devices.batch_devices(50)
+    want = 10 * (50 * 800 * per_step / spread + driver.GENERATION_S)
+    assert driver.estimated_run_seconds(cfg) == pytest.approx(want)
+    robust = dataclasses.replace(cfg, robust=wfjax.RobustConfig(samples=4096))  # the slow case
+    assert driver.estimated_run_seconds(robust) == pytest.approx(
+        10 * (4096 * 50 * 800 * per_step / spread + driver.GENERATION_S)
+    )
+    assert (
+        cli._duration(42.0) == "42 s" and cli._duration(2044.0) == "34 min" and cli._duration(7200) == "2.0 h"
+    )

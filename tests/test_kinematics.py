@@ -3,8 +3,11 @@
 import math
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 import wfjax
 from wfjax.sim import robot as _robot
@@ -142,3 +145,32 @@ def test_wheel_lag_matches_the_ode_integrated_finely():
     assert float(end) == pytest.approx(w, rel=1e-4)
     assert float(mean) == pytest.approx(total / dt, rel=1e-4)
     assert _robot.lag_coefficients(0.0, dt) == (0.0, 0.0)  # ideal wheels follow at once
+
+
+@given(st.floats(-_robot.SMALL_TURN, _robot.SMALL_TURN, allow_nan=False))
+def test_small_angle_cos_sin_is_cos_and_sin_to_float64_rounding(a):
+    with jax.enable_x64(True):
+        c, s = _robot.small_angle_cos_sin(jnp.float64(a))
+    assert abs(float(c) - math.cos(a)) < 5e-12 and abs(float(s) - math.sin(a)) < 5e-12
+
+
+def test_carried_heading_equals_the_trig_heading_in_float64():
+    # The default model carries cos/sin of the heading and rotates them by each turn; the same
+    # rollout computing cos/sin of the heading afresh every step agrees to float64 rounding.
+    cfg = wfjax.TuneConfig(simulation=wfjax.SimulationConfig(precision="float64"))
+    with jax.enable_x64(True):
+        params, static = wfjax.sim.sim_params(cfg, jnp.float64)
+        assert static.small_turns
+        gains = jnp.array([0.3, 0.05, 0.3])
+        carried = wfjax.sim.rollout(gains, params, static, record=True)[1]
+        fresh = wfjax.sim.rollout(gains, params, static._replace(small_turns=False), record=True)[1]
+    for name in ("x", "y", "theta", "error"):
+        np.testing.assert_allclose(getattr(carried, name), getattr(fresh, name), rtol=1e-9, atol=1e-9)
+
+
+def test_fast_turning_robots_keep_the_trig_heading():
+    # 0.2 s control period: the clamped wheels can turn 2.1 rad within a step, past SMALL_TURN
+    slow = wfjax.TuneConfig(simulation=wfjax.SimulationConfig(dt=0.2, steps=200))
+    assert not wfjax.sim.sim_params(slow)[1].small_turns
+    ideal = wfjax.TuneConfig(robot=wfjax.RobotConfig(motor_tau=0.0))
+    assert not wfjax.sim.sim_params(ideal)[1].small_turns  # ideal wheels: the exact arc step

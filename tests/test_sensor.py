@@ -45,6 +45,13 @@ def test_cast_rays_matches_numpy_reference(x, y, heading, angles, course):
     walls = L_ROOM if course == "l_room" else CORRIDOR
     # Standing exactly on a wall is a measure-zero boundary case (tested on its own below).
     assume(point_segment_distance(np.array([[x, y]]), walls).min() > 1e-6)
+    # So is a ray through a wall's end point: wfjax counts it a hit by design (watertight, tested
+    # by the vertex sweep below), the reference's exact 0 <= u <= 1 misses it when u rounds a
+    # hair below 0 (hypothesis found x=1, y=100, heading -1.8e-64 in the L room).
+    ends = walls.reshape(-1, 2) - np.array([x, y])
+    for a in angles:
+        d = np.array([math.cos(heading + a), math.sin(heading + a)])
+        assume(np.all(np.abs(ends[:, 0] * d[1] - ends[:, 1] * d[0]) > 1e-6))
     got = cast(x, y, heading, angles, walls)
     want = [ray_range(x, y, heading + a, walls, MAX_RANGE) for a in angles]
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-7)

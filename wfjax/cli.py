@@ -141,10 +141,12 @@ def _progress(label):
 
 def _tune_one(cfg):
     import wfjax
+    from wfjax import driver
 
     print(
         f"{cfg.optimizer}: {cfg.generations} generations x {cfg.population} on {cfg.course.preset}, "
-        f"seed {cfg.seed}; compiling first (seconds; later runs load it from the compilation cache)",
+        f"seed {cfg.seed}; compiling first (seconds; later runs load it from the compilation cache), "
+        f"then about {_duration(driver.estimated_run_seconds(cfg))} of run (estimated)",
         flush=True,
     )
     with _INTERRUPTS:
@@ -159,6 +161,14 @@ def _tune_one(cfg):
     for warning in result.diagnostics.get("warnings", []):
         print(f"warning: {warning}")
     return result
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 60:
+        return f"{seconds:.2g} s" if seconds < 10 else f"{seconds:.0f} s"
+    if seconds < 3600:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
 
 
 def describe_diagnostics(d: dict) -> str:

@@ -131,6 +131,31 @@ def check_memory(executable, colonies: int) -> None:
         )
 
 
+# The rollout's cost per candidate-step on one device, ns: a fixed part (plant, controller,
+# bookkeeping) and one per ray-wall pair, measured on this project's 2-core Xeon (default model,
+# float32: 16.9 ms per generation of 1000 candidates x 800 steps on 2 devices); plus a fixed
+# cost per generation (ask, tell, dispatch) of about 0.7 ms.
+STEP_NS, PAIR_NS, GENERATION_S = 8.0, 0.8, 0.7e-3
+
+
+def estimated_run_seconds(cfg, colonies: int = 1) -> float:
+    """A rough estimate (within a factor of about 2 on the machine it was measured on, more
+    elsewhere) of the run time of ``colonies`` colonies of ``cfg``, compile excluded: the
+    candidate-steps of every generation (every robust scenario counted) times ``STEP_NS`` +
+    ``PAIR_NS`` x rays x walls, over the devices used, plus ``GENERATION_S`` per generation."""
+    from wfjax import devices
+
+    walls = len(cfg.geometry.walls)
+    rays = len(cfg.sensor.angles)
+    candidates = colonies * cfg.population
+    steps = cfg.simulation.steps  # plant sub-steps cast no rays: left out
+    per_step = (STEP_NS + PAIR_NS * rays * walls) * 1e-9
+    scenarios = max(1, cfg.robust.samples)
+    spread = devices.batch_devices(candidates)
+    per_generation = candidates * scenarios * steps * per_step / spread + GENERATION_S
+    return cfg.generations * per_generation
+
+
 @functools.partial(jax.jit, static_argnames=("optimizer",))
 def _init_carry(optimizer, seeds, opt_params):
     """Carry of S colonies; colony s depends on seeds[s] and its own params only."""

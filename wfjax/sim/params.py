@@ -73,6 +73,9 @@ class RolloutStatic(NamedTuple):
     substeps: int = 1
     lag: bool = False  # robot.motor_tau > 0: the wheels' speeds are state
     effort: bool = False  # simulation.effort_weight > 0: the turn command is costed
+    # exact with lag, and no sub-step can turn more than robot.SMALL_TURN: the heading's cosine
+    # and sine are carried and rotated by each sub-step's turn (no trig per step)
+    small_turns: bool = False
 
 
 def sim_params(cfg, dtype=jnp.float32) -> tuple[SimParams, RolloutStatic]:
@@ -150,8 +153,17 @@ def _sim_params(course, robot, sensor, controller, simulation, dtype):
         stall_weight=arr(m.stall_weight),
         min_progress=arr(m.min_progress),
     )
+    # The fastest turn the clamped wheels allow bounds every heading change of a sub-step.
+    max_turn = 2.0 * r.wheel_radius * r.max_wheel_speed / r.wheel_base * (m.dt / substeps)
     static = RolloutStatic(
-        m.steps, m.objective, s.noise_std > 0, m.integrator, substeps, r.motor_tau > 0, m.effort_weight > 0
+        m.steps,
+        m.objective,
+        s.noise_std > 0,
+        m.integrator,
+        substeps,
+        r.motor_tau > 0,
+        m.effort_weight > 0,
+        r.motor_tau > 0 and m.integrator == "exact" and max_turn <= _robot.SMALL_TURN,
     )
     return params, static
 

@@ -107,7 +107,22 @@ def lag_nodes(motor_tau: float, dt: float) -> tuple[tuple[float, float, float, f
     return tuple(out)
 
 
-def lagged_step(x, y, theta, speed_command, omega_command, speed_gap, omega_gap, mean_factor, nodes, dt):
+SMALL_TURN = 0.6  # rad: below this, small_angle_cos_sin is exact to 5e-12
+
+
+def small_angle_cos_sin(a):
+    """(cos a, sin a) for |a| <= ``SMALL_TURN`` by their Taylor series to degree 10 and 11, with
+    no range reduction: the truncation error is below 5e-12 (a few ulp of float64 at worst,
+    far below float32's). Several times cheaper than ``jnp.cos`` and ``jnp.sin``."""
+    a2 = a * a
+    cos = 1.0 + a2 * (-1 / 2 + a2 * (1 / 24 + a2 * (-1 / 720 + a2 * (1 / 40320 - a2 / 3628800))))
+    sin = a * (1.0 + a2 * (-1 / 6 + a2 * (1 / 120 + a2 * (-1 / 5040 + a2 * (1 / 362880 - a2 / 39916800)))))
+    return cos, sin
+
+
+def lagged_step(
+    x, y, theta, speed_command, omega_command, speed_gap, omega_gap, mean_factor, nodes, dt, heading_cs=None
+):
     """Pose after ``dt`` s while the body velocity lags its command exponentially.
 
     With gaps ``g = initial - command``, ``v(s) = v_c + g_v e^(-s/tau)`` and the heading is
@@ -118,6 +133,10 @@ def lagged_step(x, y, theta, speed_command, omega_command, speed_gap, omega_gap,
 
     Args:
         nodes: (3, 4) array of ``lag_nodes``; mean_factor: ``lag_coefficients``' second value.
+        heading_cs: (cos theta, sin theta), given when every node's turn
+            ``omega_command s + omega_gap tau (1 - e^(-s/tau))`` is known to stay within
+            ``SMALL_TURN``: each node's heading is then theta's rotated by that turn
+            (``small_angle_cos_sin``), not a cosine and sine of its own.
 
     Returns:
         (x, y, theta, mean angular velocity over dt).
@@ -125,10 +144,16 @@ def lagged_step(x, y, theta, speed_command, omega_command, speed_gap, omega_gap,
     dx = dy = 0.0
     for i in range(len(GAUSS)):
         s, weight, decay, lag = nodes[i, 0], nodes[i, 1], nodes[i, 2], nodes[i, 3]
-        heading = theta + omega_command * s + omega_gap * lag
+        turn = omega_command * s + omega_gap * lag
         speed = weight * (speed_command + speed_gap * decay)
-        dx = dx + speed * jnp.cos(heading)
-        dy = dy + speed * jnp.sin(heading)
+        if heading_cs is None:
+            cos_h, sin_h = jnp.cos(theta + turn), jnp.sin(theta + turn)
+        else:
+            cos_t, sin_t = small_angle_cos_sin(turn)
+            cos_h = heading_cs[0] * cos_t - heading_cs[1] * sin_t
+            sin_h = heading_cs[1] * cos_t + heading_cs[0] * sin_t
+        dx = dx + speed * cos_h
+        dy = dy + speed * sin_h
     omega_mean = omega_command + omega_gap * mean_factor
     return x + dt * dx, y + dt * dy, theta + omega_mean * dt, omega_mean
 

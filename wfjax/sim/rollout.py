@@ -77,6 +77,8 @@ class _Carry(NamedTuple):
     # (right, left) () wheel speeds, rad/s (None: ideal wheels). Two scalars, not a (2,) array:
     # a stacked (N, 2) carry made a batch's results depend on its size in the last bit.
     wheels: tuple | None
+    # (cos theta, sin theta) with static.small_turns, rotated by each sub-step's turn; else None
+    heading_cs: tuple | None
     pid: _controller.PIDState
     alive: jax.Array
     arc: jax.Array
@@ -130,7 +132,8 @@ def _plant(x, y, theta, cos_theta, sin_theta, wheels, command, alive, p: SimPara
     passed through. A robot that is not ``alive`` does not move.
 
     Returns:
-        (x, y, theta, wheels (right, left), mean angular velocity over the period rad/s).
+        (x, y, theta, (cos theta, sin theta) (kept up to date only with ``static.small_turns``),
+        wheels (right, left), mean angular velocity over the period rad/s).
     """
     h = p.dt / static.substeps
     advance = _robot.arc_step if static.integrator == "exact" else _robot.euler_step_cs
@@ -145,8 +148,12 @@ def _plant(x, y, theta, cos_theta, sin_theta, wheels, command, alive, p: SimPara
             gap_r, gap_l = wheels[0] - command[0], wheels[1] - command[1]
             v_g, w_g = _robot.body_velocity(gap_r, gap_l, p.wheel_base, p.wheel_radius)
             x, y, theta, omega = _robot.lagged_step(
-                x, y, theta, live * v_c, live * w_c, live * v_g, live * w_g, p.wheel_mean, p.lag_nodes, h
-            )
+                x, y, theta, live * v_c, live * w_c, live * v_g, live * w_g, p.wheel_mean, p.lag_nodes, h,
+                (cos_t, sin_t) if static.small_turns else None,
+            )  # fmt: skip
+            if static.small_turns:  # the heading's cosine and sine follow it by the same rotation
+                cos_r, sin_r = _robot.small_angle_cos_sin(omega * h)
+                cos_t, sin_t = cos_t * cos_r - sin_t * sin_r, sin_t * cos_r + cos_t * sin_r
             wheels = (jnp.where(moving, right, wheels[0]), jnp.where(moving, left, wheels[1]))
             return (x, y, theta, cos_t, sin_t, wheels, moving), omega
         if static.lag:  # euler with lag: a forward-Euler step at the mean body velocity
@@ -156,7 +163,7 @@ def _plant(x, y, theta, cos_theta, sin_theta, wheels, command, alive, p: SimPara
             wheels = (jnp.where(moving, right, wheels[0]), jnp.where(moving, left, wheels[1]))
         else:
             speed, omega = command
-        if not first:
+        if not first:  # the pose moved in the previous sub-step
             cos_t, sin_t = jnp.cos(theta), jnp.sin(theta)
         speed = jnp.where(moving, speed, 0.0)
         omega = jnp.where(moving, omega, 0.0)
@@ -166,8 +173,8 @@ def _plant(x, y, theta, cos_theta, sin_theta, wheels, command, alive, p: SimPara
     state = (x, y, theta, cos_theta, sin_theta, wheels, alive)
     state, omega = substep(state, True)
     if static.substeps == 1:
-        x, y, theta, _, _, wheels, _ = state
-        return x, y, theta, wheels, omega
+        x, y, theta, cos_theta, sin_theta, wheels, _ = state
+        return x, y, theta, (cos_theta, sin_theta), wheels, omega
 
     def later(state, _):
         distance_sq, _ = _sensor.wall_distances_squared(
@@ -178,8 +185,8 @@ def _plant(x, y, theta, cos_theta, sin_theta, wheels, command, alive, p: SimPara
         return substep(state, False)
 
     state, omegas = jax.lax.scan(later, state, None, length=static.substeps - 1)
-    x, y, theta, _, _, wheels, _ = state
-    return x, y, theta, wheels, (omega + jnp.sum(omegas)) / static.substeps
+    x, y, theta, cos_theta, sin_theta, wheels, _ = state
+    return x, y, theta, (cos_theta, sin_theta), wheels, (omega + jnp.sum(omegas)) / static.substeps
 
 
 def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool = False):
@@ -222,6 +229,7 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
         y0,
         theta0,
         (cruise, cruise) if static.lag else None,
+        (jnp.cos(theta0), jnp.sin(theta0)) if static.small_turns else None,
         _controller.pid_init(error0),
         jnp.array(True),
         _arc_position(dist0, along0, p),
@@ -242,7 +250,10 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
         alive = carry.alive & (wall_distance > p.body_radius)
         arc = _arc_position(distance_sq, along, p)
         progress = carry.progress + jnp.where(alive, _unwrap(arc - carry.arc, p.loop_length), 0.0)
-        cos_heading, sin_heading = jnp.cos(carry.theta), jnp.sin(carry.theta)
+        if static.small_turns:  # carried, rotated with the heading (no trig per step)
+            cos_heading, sin_heading = carry.heading_cs
+        else:
+            cos_heading, sin_heading = jnp.cos(carry.theta), jnp.sin(carry.theta)
         ranges = sense(carry.x, carry.y, cos_heading, sin_heading, t)
         error = jnp.min(ranges) - p.setpoint
         pid, u = _controller.pid_step(
@@ -257,7 +268,7 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
             )
         else:  # ideal wheels: the body velocity the clamped wheels give
             command = _robot.saturate(p.speed, -u, p.wheel_base, p.wheel_radius, p.max_wheel_speed)
-        x, y, theta, wheels, omega = _plant(
+        x, y, theta, heading_cs, wheels, omega = _plant(
             carry.x, carry.y, carry.theta, cos_heading, sin_heading, carry.wheels, command, alive, p, static
         )
         time = t.astype(dtype) * p.dt
@@ -271,6 +282,7 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
             y,
             theta,
             wheels,
+            heading_cs if static.small_turns else None,
             pid,
             alive,
             arc,
