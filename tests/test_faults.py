@@ -140,10 +140,24 @@ def test_a_run_that_cannot_fit_in_memory_is_refused_before_it_runs(monkeypatch):
     from wfjax import driver
 
     monkeypatch.setattr(driver, "available_memory", lambda: 2**10)  # a machine with 1 KiB free
-    driver._COMPILED.clear()
+    compiled = []
+    real_compile = driver._compiled_chunk
+    monkeypatch.setattr(
+        driver, "_compiled_chunk", lambda *a, **k: compiled.append(1) or real_compile(*a, **k)
+    )
     cfg = wfjax.TuneConfig(population=64, generations=2, chunk=2)
-    with pytest.raises(ValueError, match=r"this run needs about .* GiB .* but 0.00 GiB is available: reduce"):
+    # refused on the estimate, before anything compiles
+    with pytest.raises(ValueError, match=r"needs about 0.00 GiB \(estimated before compiling: 64 candidates"):
         wfjax.tune(cfg)
+    assert not compiled
+    # past the estimate, XLA's own account of the compiled program is checked before it runs
+    monkeypatch.setattr(driver, "CANDIDATE_BYTES", 0)
+    driver._COMPILED.clear()
+    with pytest.raises(
+        ValueError, match=r"this run needs about .* GiB \(XLA: .* but 0.00 GiB is available: reduce"
+    ):
+        wfjax.tune(cfg)
+    assert compiled
     driver._COMPILED.clear()  # the refused program must not be the cached one for later tests
 
 

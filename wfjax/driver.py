@@ -112,6 +112,25 @@ def available_memory() -> int | None:
         return None
 
 
+# XLA's temporaries per candidate of a generation chunk, measured (float32, default model):
+# ACA 750, GA 600, ACOR 180 bytes; robust scenarios run one after another and add none.
+CANDIDATE_BYTES = 1024
+
+
+def check_memory_estimate(candidates: int, colonies: int) -> None:
+    """Refuse, before compiling, a run whose candidates alone (``CANDIDATE_BYTES`` each) would
+    need more than 80% of the memory the machine has; ``check_memory`` checks XLA's own account
+    once it is compiled."""
+    need, have = candidates * CANDIDATE_BYTES, available_memory()
+    if have is not None and need > 0.8 * have:
+        gib = 2.0**30
+        raise ValueError(
+            f"this run needs about {need / gib:.2f} GiB (estimated before compiling: {candidates} "
+            f"candidates x about {CANDIDATE_BYTES} bytes) but {have / gib:.2f} GiB is available: "
+            f"reduce population x colonies ({colonies} colonies now)"
+        )
+
+
 def check_memory(executable, colonies: int) -> None:
     """Refuse, before it runs, a compiled chunk that needs more memory than the machine has:
     XLA's own account of its arguments, outputs and temporaries (the ACA's per-ant one-hot
@@ -195,6 +214,7 @@ def run(configs, objective, args, progress: Progress | None = None):
         concatenated in the histories and summed in the timing.
     """
     names = optimizers.stages(configs[0].optimizer)
+    check_memory_estimate(len(configs) * configs[0].population, len(configs))
     carry = None
     histories = None
     compile_s = run_s = 0.0
