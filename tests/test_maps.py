@@ -188,3 +188,20 @@ def test_the_map_is_drawn_under_the_path(tmp_path):
     corner = image.get_transform().transform([(0.0, 0.0)]) - ax.transData.transform([(-50.0, 10.0)])
     np.testing.assert_allclose(corner, 0.0, atol=1e-6)
     assert plotting.course_map(wfjax.TuneConfig()) is None
+
+
+def test_simulate_with_a_map_config_draws_the_map(tmp_path, capsys, monkeypatch):
+    from wfjax import cli, plotting
+
+    write_map(tmp_path, draw([L_ROOM]))
+    (tmp_path / "lab.toml").write_text('[course]\nmap = "lab.yaml"\nstart = [50.0, 20.0, 0.0]\n')
+    drawn = []
+    real = plotting.plot_path
+    monkeypatch.setattr(
+        plotting, "plot_path", lambda *a, **k: drawn.append(k.get("occupancy")) or real(*a, **k)
+    )
+    code = cli.main(["simulate", "--config", str(tmp_path / "lab.toml"), "--out", str(tmp_path / "sim")])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    assert out.startswith("map, ") and (tmp_path / "sim" / "path.png").stat().st_size > 0
+    assert drawn and drawn[0] is not None and drawn[0].path == str(tmp_path / "lab.yaml")
