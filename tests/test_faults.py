@@ -170,3 +170,26 @@ def test_long_trajectories_are_decimated_for_plotting():
     thin = plotting._thin(values)
     assert len(thin) <= plotting.MAX_POINTS + 1 and thin[0] == 0 and thin[-1] == values[-1]
     assert len(plotting._thin(np.arange(500))) == 500  # short ones are drawn whole
+
+
+def test_ctrl_c_stops_a_study_after_a_batch_and_resume_finishes_it(tmp_path):
+    study = tmp_path / "s.toml"
+    study.write_text(
+        "seeds = 6\nbatch = 2\n[base]\ngenerations = 4\nchunk = 4\npopulation = 8\n"
+        "[base.simulation]\nsteps = 100\n"
+    )
+    out = tmp_path / "o"
+    proc = command("study", str(study), "--out", str(out), "--cores", "1")
+    wait_for(proc, "[study] batch 1/3")
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert err.strip() == "wfjax: interrupted (the study's finished batches stay in its table: --resume)"
+    lines = (out / "results.csv").read_text().splitlines()
+    assert len(lines) - 1 in (2, 4)  # whole batches of two: the interrupt waits for the batch in flight
+    proc = command("study", str(study), "--out", str(out), "--cores", "1", "--resume")
+    stdout, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert [line.split(",")[0] for line in (out / "results.csv").read_text().splitlines()[1:]] == list(
+        "012345"
+    )

@@ -529,8 +529,14 @@ def main(argv=None) -> int:
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
     except KeyboardInterrupt:
-        resumable = args is not None and args.func is cmd_reproduce
-        kept = " (reproduce: its finished stages are kept for --resume)" if resumable else ""
+        func = args.func if args is not None else None
+        if func is cmd_study:
+            print(
+                "wfjax: interrupted (the study's finished batches stay in its table: --resume)",
+                file=sys.stderr,
+            )
+            return INTERRUPTED
+        kept = " (reproduce: its finished stages are kept for --resume)" if func is cmd_reproduce else ""
         print(f"wfjax: interrupted (the output folder holds what it held before){kept}", file=sys.stderr)
         return INTERRUPTED
     except (UsageError, ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as err:
