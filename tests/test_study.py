@@ -143,17 +143,29 @@ def test_two_processes_under_jax_distributed_give_the_same_table(uninterrupted, 
     port = free_port()
     env = {**os.environ, "WFJAX_COMPILATION_CACHE": os.environ.get("WFJAX_TEST_XLA_CACHE", "off")}
     command = [sys.executable, "-m", "wfjax", "study", str(path), "--out", str(out), "--cores", "1"]
-    procs = [
-        subprocess.Popen(
-            [*command, "--coordinator", f"localhost:{port}", "--num-processes", "2", "--process-id", str(i)],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env=env,
-        )
-        for i in range(2)
-    ]
-    outputs = [p.communicate(timeout=300) for p in procs]
+
+    def launch(port):
+        procs = [
+            subprocess.Popen(
+                [
+                    *command,
+                    "--coordinator",
+                    f"localhost:{port}",
+                    "--num-processes",
+                    "2",
+                    "--process-id",
+                    str(i),
+                ],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+                env=env,
+            )
+            for i in range(2)
+        ]
+        return procs, [p.communicate(timeout=300) for p in procs]
+
+    procs, outputs = launch(port)
     for proc, (_, stderr) in zip(procs, outputs, strict=True):
         assert proc.returncode == 0, stderr[-2000:]
     assert "on 2 processes" in outputs[0][0] and "[study] batch 2/2" in outputs[0][0]
@@ -162,6 +174,11 @@ def test_two_processes_under_jax_distributed_give_the_same_table(uninterrupted, 
     with open(out / study.TABLE) as f:
         batches = [r["batch"] for r in csv.DictReader(f)]
     assert batches == ["0"] * 4 + ["1"] * 2
+    # again, without --resume: process 0 refuses, and process 1 stops with it instead of waiting
+    procs, outputs = launch(free_port())
+    assert [p.returncode for p in procs] == [2, 2]
+    assert "already holds a study (results.csv); use --resume or --force" in outputs[0][1]
+    assert "process 0 could not start the study" in outputs[1][1]
 
 
 def test_report_medians_and_figures(uninterrupted, capsys):

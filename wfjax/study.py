@@ -414,9 +414,15 @@ def run_study(
     done = 0
     with contextlib.ExitStack() as stack:
         if me == 0:
-            stack.enter_context(files.OutputFolder(out, force=True, names=[]))  # made, writable, locked
-            done = _prepare(study, batches, out, resume, force)
+            try:
+                stack.enter_context(files.OutputFolder(out, force=True, names=[]))  # made, writable, locked
+                done = _prepare(study, batches, out, resume, force)
+            except BaseException:
+                _broadcast(-1, processes)  # the other processes stop too, instead of waiting
+                raise
         done = _broadcast(done, processes)
+        if done < 0:
+            raise ValueError("process 0 could not start the study (its error says why)")
         todo = list(range(done, len(batches)))[:stop_after]
         start, finished = time.perf_counter(), 0
         total = sum(len(batches[b].members) for b in todo)
