@@ -117,18 +117,26 @@ def available_memory() -> int | None:
 CANDIDATE_BYTES = 1024
 
 
+def _refuse_if_short(need: float, how: str, knobs: str) -> None:
+    """A ValueError when ``need`` bytes are more than 80% of ``available_memory``."""
+    have = available_memory()
+    if have is not None and need > 0.8 * have:
+        gib = 2.0**30
+        raise ValueError(
+            f"this run needs about {need / gib:.2f} GiB ({how}) but {have / gib:.2f} GiB is available: "
+            f"reduce {knobs}"
+        )
+
+
 def check_memory_estimate(candidates: int, colonies: int) -> None:
     """Refuse, before compiling, a run whose candidates alone (``CANDIDATE_BYTES`` each) would
     need more than 80% of the memory the machine has; ``check_memory`` checks XLA's own account
     once it is compiled."""
-    need, have = candidates * CANDIDATE_BYTES, available_memory()
-    if have is not None and need > 0.8 * have:
-        gib = 2.0**30
-        raise ValueError(
-            f"this run needs about {need / gib:.2f} GiB (estimated before compiling: {candidates} "
-            f"candidates x about {CANDIDATE_BYTES} bytes) but {have / gib:.2f} GiB is available: "
-            f"reduce population x colonies ({colonies} colonies now)"
-        )
+    _refuse_if_short(
+        candidates * CANDIDATE_BYTES,
+        f"estimated before compiling: {candidates} candidates x about {CANDIDATE_BYTES} bytes",
+        f"population x colonies ({colonies} colonies now)",
+    )
 
 
 def check_memory(executable, colonies: int) -> None:
@@ -140,14 +148,11 @@ def check_memory(executable, colonies: int) -> None:
         need = stats.temp_size_in_bytes + stats.argument_size_in_bytes + stats.output_size_in_bytes
     except (AttributeError, NotImplementedError, RuntimeError):
         return
-    have = available_memory()
-    if have is not None and need > 0.8 * have:
-        gib = 2.0**30
-        raise ValueError(
-            f"this run needs about {need / gib:.2f} GiB (XLA: {stats.temp_size_in_bytes / gib:.2f} GiB of "
-            f"temporaries) but {have / gib:.2f} GiB is available: reduce population x colonies "
-            f"({colonies} colonies now) or robust.samples"
-        )
+    _refuse_if_short(
+        need,
+        f"XLA: {stats.temp_size_in_bytes / 2.0**30:.2f} GiB of temporaries",
+        f"population x colonies ({colonies} colonies now) or robust.samples",
+    )
 
 
 # The rollout's cost per candidate-step on one device, ns: a fixed part (plant, controller,
