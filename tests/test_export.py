@@ -143,3 +143,5 @@ def test_export_errors(tuned, capsys, tmp_path):
     assert code == 2 and "node='9lives' is invalid" in err
     with pytest.raises(ValueError, match="units='mm' is invalid"):
         export.controller(result, "mm")
+    with pytest.raises(ValueError, match="prefix='gains' is invalid: must be an upper-case C identifier"):
+        export.c_header(result, prefix="gains")

@@ -1,6 +1,7 @@
 """Courses from ROS map_server occupancy maps: walls drawn into small grids made here."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -205,3 +206,33 @@ def test_simulate_with_a_map_config_draws_the_map(tmp_path, capsys, monkeypatch)
     assert code == 0, err
     assert out.startswith("map, ") and (tmp_path / "sim" / "path.png").stat().st_size > 0
     assert drawn and drawn[0] is not None and drawn[0].path == str(tmp_path / "lab.yaml")
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ({"origin": "[0.0, 0.0]"}, "origin=[0.0, 0.0] is invalid: must be [x m, y m, yaw rad]"),
+        ({"negate": 2}, "negate=2 is invalid: must be 0 or 1"),
+        ({"image": 7}, "image=7 is invalid: must be a file name"),
+        ({"occupied_thresh": 1.5}, "occupied_thresh=1.5 is invalid: must be a finite number in [0.0, 1.0]"),
+    ],
+)
+def test_map_yaml_values_are_checked(tmp_path, override, message):
+    path = write_map(tmp_path, draw([L_ROOM]))
+    lines = [line for line in path.read_text().splitlines() if line.split(":")[0] not in override]
+    path.write_text("\n".join([*lines, *(f"{k}: {v}" for k, v in override.items())]) + "\n")
+    with pytest.raises(ValueError, match=re.escape(message)):
+        wfjax.CourseConfig(map=str(path), start=(50.0, 20.0, 0.0))
+
+
+def test_unreadable_tiny_and_malformed_maps(tmp_path):
+    path = write_map(tmp_path, draw([L_ROOM]))
+    (tmp_path / "lab.pgm").write_text("not an image")
+    with pytest.raises(ValueError, match="lab.pgm cannot be read"):
+        wfjax.CourseConfig(map=str(path), start=(50.0, 20.0, 0.0))
+    tiny = write_map(tmp_path, np.full((2, 2), FREE, np.uint8), name="tiny")
+    with pytest.raises(ValueError, match="must be an image of at least 3 x 3 cells"):
+        wfjax.CourseConfig(map=str(tiny), start=(0.0, 0.0, 0.0))
+    (tmp_path / "broken.yaml").write_text("image: [unclosed\n")
+    with pytest.raises(ValueError, match="broken.yaml: not valid YAML"):
+        wfjax.CourseConfig(map=str(tmp_path / "broken.yaml"), start=(0.0, 0.0, 0.0))

@@ -207,3 +207,21 @@ def test_study_command_errors(tmp_path, capsys):
     assert not (tmp_path / "o").exists()  # refused before anything was made
     code = cli.main(["study", str(tmp_path / "bad.toml"), "--coordinator", "localhost:1"])
     assert code == 2 and "go together" in capsys.readouterr().err
+    code = cli.main(["study", str(tmp_path / "bad.toml"), "--report", str(tmp_path)])
+    assert code == 2 and "takes no study file" in capsys.readouterr().err
+    code = cli.main(["study", str(tmp_path / "bad.toml"), "--cores", "0"])
+    assert code == 2 and "--cores 0 is invalid: must be >= 1" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "empty" / study.STUDY).write_text(json.dumps(study.study_from_dict(SMALL).to_dict()))
+    (tmp_path / "empty" / study.TABLE).write_text(",".join(study.study_from_dict(SMALL).columns) + "\n")
+    code = cli.main(["study", "--report", str(tmp_path / "empty")])
+    assert code == 2 and "has no rows yet: run the study first" in capsys.readouterr().err
+
+
+def test_resume_refuses_a_table_of_other_columns(tmp_path):
+    s = study.study_from_dict(SMALL)
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / study.TABLE).write_text("colony,seed,fitness\n")
+    with pytest.raises(ValueError, match="not this study's table"):
+        study.run_study(s, out, resume=True, progress=None)
