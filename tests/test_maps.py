@@ -188,6 +188,7 @@ def test_the_map_is_drawn_under_the_path(tmp_path):
     # drawn in the map's frame: the image's lower-left corner at the origin, turned by the yaw
     corner = image.get_transform().transform([(0.0, 0.0)]) - ax.transData.transform([(-50.0, 10.0)])
     np.testing.assert_allclose(corner, 0.0, atol=1e-6)
+    assert ax.get_xlim()[0] <= -50.0 + 1e-6 and ax.get_ylim()[0] <= 10.0 + 1e-6  # the whole map in view
     assert plotting.course_map(wfjax.TuneConfig()) is None
 
 

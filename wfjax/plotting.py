@@ -56,6 +56,11 @@ def plot_map(occupancy, ax=None):
         alpha=0.6,
         zorder=0,
     )
+    # an image drawn through its own transform does not count for autoscaling: add its corners
+    edges_r, edges_c = np.array([-0.5, -0.5, h - 0.5, h - 0.5]), np.array([-0.5, w - 0.5, -0.5, w - 0.5])
+    corners = occupancy.to_metric(edges_r, edges_c)  # the image's four corners, cm
+    ax.update_datalim(corners)
+    ax.autoscale_view()
     return ax
 
 
