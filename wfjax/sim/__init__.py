@@ -5,7 +5,8 @@ over scenarios) and ``RolloutStatic`` (Python sizes, static under jit); ``rollou
 params, static, key)`` runs one robot as a single ``lax.scan`` and returns its ``Summary``
 (or also its per-step ``Trace``). Modules: ``course`` (walls, presets), ``sensor`` (ray
 casting), ``robot`` (differential drive), ``controller`` (PID), ``rollout`` (the loop),
-``params`` (SimParams from a configuration), ``config`` (their configuration sections).
+``params`` (SimParams from a configuration), ``config`` (their configuration sections),
+``occupancy`` (courses from ROS occupancy maps; NumPy and scikit-image, host side only).
 
 Example::
 
