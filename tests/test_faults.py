@@ -44,8 +44,9 @@ def test_ctrl_c_exits_130_with_one_line_and_leaves_the_folder_as_it_was(tmp_path
     out = tmp_path / "o"
     out.mkdir()
     (out / "result.json").write_text("earlier")  # replaced only by a finished run
-    proc = command("tune", "--out", str(out), "--force", "--generations", "2000")
-    wait_for(proc, "compiling first" if moment == "compile" else "generation")
+    # long enough that it cannot finish before the signal on a loaded machine (about 100 s)
+    proc = command("tune", "--out", str(out), "--force", "--generations", "50000")
+    wait_for(proc, "compiling first" if moment == "compile" else "[aca] generation")
     if moment == "compile":
         time.sleep(0.5)  # inside the compile
     proc.send_signal(signal.SIGINT)
@@ -175,21 +176,20 @@ def test_long_trajectories_are_decimated_for_plotting():
 def test_ctrl_c_stops_a_study_after_a_batch_and_resume_finishes_it(tmp_path):
     study = tmp_path / "s.toml"
     study.write_text(
-        "seeds = 6\nbatch = 2\n[base]\ngenerations = 4\nchunk = 4\npopulation = 8\n"
+        "seeds = 40\nbatch = 2\n[base]\ngenerations = 4\nchunk = 4\npopulation = 8\n"
         "[base.simulation]\nsteps = 100\n"
     )
     out = tmp_path / "o"
     proc = command("study", str(study), "--out", str(out), "--cores", "1")
-    wait_for(proc, "[study] batch 1/3")
+    wait_for(proc, "[study] batch 1/20")
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert err.strip() == "wfjax: interrupted (the study's finished batches stay in its table: --resume)"
-    lines = (out / "results.csv").read_text().splitlines()
-    assert len(lines) - 1 in (2, 4)  # whole batches of two: the interrupt waits for the batch in flight
+    rows = len((out / "results.csv").read_text().splitlines()) - 1
+    assert 2 <= rows < 40 and rows % 2 == 0  # whole batches of two: the interrupt waits for the one in flight
     proc = command("study", str(study), "--out", str(out), "--cores", "1", "--resume")
     stdout, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
-    assert [line.split(",")[0] for line in (out / "results.csv").read_text().splitlines()[1:]] == list(
-        "012345"
-    )
+    colonies = [int(line.split(",")[0]) for line in (out / "results.csv").read_text().splitlines()[1:]]
+    assert colonies == list(range(40))
