@@ -31,21 +31,21 @@ def run() -> dict:
     out["single"] = float(wfjax.evaluate(gains[5], cfg)[0])
     out["small_batch"] = np.asarray(wfjax.evaluate(gains[:20], cfg)).tolist()  # below CROSSOVER
     out["placement"] = [objective.nominal(cfg, batch=n)[0].devices for n in (20, 203)]
-    # population 21: one device (below the crossover) on both; the 30-colony runs below split
-    for name, population in (("aca", 21), ("ga", 21)):
-        r = wfjax.tune(wfjax.TuneConfig(optimizer=name[:3], generations=12, chunk=6, population=population))
-        out[name] = {
-            "gains": list(r.gains),
-            "best": r.history.best_fitness.tolist(),
-            "mean": r.history.mean_fitness.tolist(),
-        }
     # 30 colonies of every optimiser that follows its seed (adam starts at adam.start; evosax
-    # matches only to rounding), short runs: 240 candidates per call, split on two devices;
-    # test_optimizers runs 30 colonies of each against the run alone
+    # matches only to rounding), short runs: 240 candidates per call, split on two devices (gains
+    # and the best and mean per generation); test_optimizers runs 30 colonies of each against
+    # the run alone
     for name in ("aca", "mmas", "ga", "acor"):
         short = wfjax.TuneConfig(optimizer=name, population=8, generations=6, chunk=6)
         short = dataclasses.replace(short, simulation=dataclasses.replace(short.simulation, steps=200))
-        out[f"{name}_30_colonies"] = [list(r.gains) for r in wfjax.tune_seeds(short, range(30))]
+        out[f"{name}_30_colonies"] = [
+            {
+                "gains": list(r.gains),
+                "best": r.history.best_fitness.tolist(),
+                "mean": r.history.mean_fitness.tolist(),
+            }
+            for r in wfjax.tune_seeds(short, range(30))
+        ]
     # robust: every candidate on 3 scenarios (jittered starts), split on two devices
     robust = dataclasses.replace(cfg, robust=wfjax.RobustConfig(samples=3, start_jitter=(3.0, 3.0, 0.05)))
     out["robust"] = np.asarray(wfjax.evaluate(gains[:40], robust)).tolist()

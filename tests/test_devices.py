@@ -37,7 +37,7 @@ def test_identical_results_on_one_and_two_devices():
     assert (one.pop("ynn_fusion_off"), two.pop("ynn_fusion_off")) == (True, True)  # set by import
     # a batch below devices.CROSSOVER runs on one device; a larger one is split over all
     assert (one.pop("placement"), two.pop("placement")) == ([1, 1], [1, 2])
-    assert one == two  # evaluate, tune (ACA, GA: gains, best and mean per generation), minimize
+    assert one == two  # evaluate, 30 colonies of 4 optimisers (gains, best and mean), robust, minimize
 
 
 def test_tune_seeds_equals_tune_for_each_seed():
