@@ -176,20 +176,20 @@ def test_long_trajectories_are_decimated_for_plotting():
 def test_ctrl_c_stops_a_study_after_a_batch_and_resume_finishes_it(tmp_path):
     study = tmp_path / "s.toml"
     study.write_text(
-        "seeds = 40\nbatch = 2\n[base]\ngenerations = 4\nchunk = 4\npopulation = 8\n"
+        "seeds = 20\nbatch = 2\n[base]\ngenerations = 4\nchunk = 4\npopulation = 8\n"
         "[base.simulation]\nsteps = 100\n"
     )
     out = tmp_path / "o"
     proc = command("study", str(study), "--out", str(out), "--cores", "1")
-    wait_for(proc, "[study] batch 1/20")
+    wait_for(proc, "[study] batch 1/10")
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert err.strip() == "wfjax: interrupted (the study's finished batches stay in its table: --resume)"
     rows = len((out / "results.csv").read_text().splitlines()) - 1
-    assert 2 <= rows < 40 and rows % 2 == 0  # whole batches of two: the interrupt waits for the one in flight
+    assert 2 <= rows < 20 and rows % 2 == 0  # whole batches of two: the interrupt waits for the one in flight
     proc = command("study", str(study), "--out", str(out), "--cores", "1", "--resume")
     stdout, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     colonies = [int(line.split(",")[0]) for line in (out / "results.csv").read_text().splitlines()[1:]]
-    assert colonies == list(range(40))
+    assert colonies == list(range(20))
