@@ -70,6 +70,7 @@ RESULTS = (
     "heading_rms_deg",
     "perturbation",
 )
+INTEGERS = ("generations_to_stabilise", "crashed")  # results written as integers
 TIMING = ("batch", "compile_s", "run_s")  # per batch; they differ between runs
 MAX_SEEDS = 1_000_000
 
@@ -214,8 +215,7 @@ def study_from_dict(data: dict, folder: str | Path = ".") -> Study:
         base_cfg = _config.load_config(folder / base)
         base = base_cfg.to_dict()
     elif isinstance(base, dict):
-        base = _config.resolve_paths(base, folder)
-        base_cfg = _config.TuneConfig.from_dict(base)
+        base_cfg = _config.TuneConfig.from_dict(_config.resolve_paths(base, folder))
     else:
         fail("base", base, "a table of config fields or the path of a config file")
     axes = data.get("axes", {})
@@ -226,8 +226,6 @@ def study_from_dict(data: dict, folder: str | Path = ".") -> Study:
         _field(name)
         if not isinstance(values, list) or not values:
             fail(f"axes.{name!r}", values, "a non-empty list of values")
-        if name == "course.map":  # map files named in the study are found beside it
-            values = [str(folder / v) if isinstance(v, str) else v for v in values]
         if len({json.dumps(v, sort_keys=True) for v in values}) != len(values):
             fail(f"axes.{name!r}", values, "distinct values")
         parsed.append((name, tuple(values)))
@@ -238,7 +236,9 @@ def study_from_dict(data: dict, folder: str | Path = ".") -> Study:
         for (name, _), value in zip(parsed, combo, strict=True):
             cfg_data = _with(cfg_data, name, value)
         try:
-            combinations.append(_config.TuneConfig.from_dict({**cfg_data, "seed": 0}))
+            # files named in the study (a course.map, in the base or on an axis) are found beside it
+            cfg_data = _config.resolve_paths({**cfg_data, "seed": 0}, folder)
+            combinations.append(_config.TuneConfig.from_dict(cfg_data))
         except ValueError as err:
             where = ", ".join(f"{n}={v!r}" for (n, _), v in zip(parsed, combo, strict=True))
             raise ValueError(f"axes: the combination {where or '(base)'} is invalid: {err}") from None
@@ -256,7 +256,8 @@ def load_study(path) -> Study:
 
 
 # ----------------------------------------------------------------------------- the table
-def _text(value) -> str:
+def cell_text(value) -> str:
+    """A value as the table writes it (floats in full, lists as JSON)."""
     if isinstance(value, float):
         return repr(value)
     if isinstance(value, (list, tuple)):
@@ -269,12 +270,17 @@ def _rows(study: Study, colonies, payload: np.ndarray) -> str:
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     for colony, numbers in zip(colonies, payload, strict=True):
-        results = [float(v) for v in numbers[: len(RESULTS)]]
-        results[1], results[5] = int(results[1]), int(results[5])  # generations, crashed
+        results = [int(v) if k in INTEGERS else float(v) for k, v in zip(RESULTS, numbers, strict=False)]
         timing = [int(numbers[len(RESULTS)]), *(float(v) for v in numbers[len(RESULTS) + 1 :])]
         seed = study.seeds[colony % len(study.seeds)]
         writer.writerow(
-            [colony, *map(_text, study.values(colony)), seed, *map(_text, results), *map(_text, timing)]
+            [
+                colony,
+                *map(cell_text, study.values(colony)),
+                seed,
+                *map(cell_text, results),
+                *map(cell_text, timing),
+            ]
         )
     return buffer.getvalue()
 

@@ -20,7 +20,7 @@ def _values(column) -> np.ndarray:
 
 def _levels(stored: dict, name: str) -> list[str]:
     """An axis's values as they appear in the table (strings), in the study's order."""
-    return [study._text(v) for v in stored["axes"][name]]
+    return [study.cell_text(v) for v in stored["axes"][name]]
 
 
 def axis_summary(table: dict, stored: dict) -> dict:
