@@ -10,7 +10,12 @@ For each device count (each in its own process, since JAX fixes its devices at s
 - ask/tell: the ACA's generation on a free objective (``minimize`` of a sum), so the
   optimiser alone;
 - compile: the default ``tune``'s compile of its generation chunk (cold, in process), and the
-  fitness call's compile alone.
+  fitness call's compile alone;
+- fusions: the fitness call at 1000 candidates under ``jax.profiler``: each of XLA's kernels
+  (fusions) in one step, its share of the step's kernel time, and the wfjax functions whose
+  code it contains (from the compiled HLO's source locations), so a function emitted into
+  several kernels (recomputed in each) shows as such. The profiler adds a fixed cost to every
+  kernel, so small kernels read high; the large shares are what matter.
 
 Medians of repeated runs after a warm-up. Default configuration otherwise.
 """
@@ -40,6 +45,104 @@ def _interleaved_ms(calls: dict, repeats: int) -> dict:
             fn()
             times[k].append(time.perf_counter() - start)
     return {k: 1000.0 * float(np.median(v)) for k, v in times.items()}
+
+
+def _hlo_tables(text: str) -> dict:
+    """stack_frame_id -> name of the function at that frame, from a compiled module's text."""
+    import re
+
+    sections, current = {}, None
+    for line in text.splitlines():
+        if line in ("FileNames", "FunctionNames", "FileLocations", "StackFrames"):
+            current = sections.setdefault(line, {})
+        elif current is not None and re.match(r"^\d+ ", line):
+            key, rest = line.split(" ", 1)
+            current[int(key)] = rest
+        elif line.strip() == "":
+            current = None
+    functions = {k: v.strip('"') for k, v in sections.get("FunctionNames", {}).items()}
+    location_function = {}
+    for k, v in sections.get("FileLocations", {}).items():
+        m = re.search(r"function_name_id=(\d+)", v)
+        location_function[k] = functions.get(int(m.group(1)), "?") if m else "?"
+    frames = {}
+    for k, v in sections.get("StackFrames", {}).items():
+        m = re.search(r"file_location_id=(\d+)", v)
+        frames[k] = location_function.get(int(m.group(1)), "?") if m else "?"
+    return frames
+
+
+def _fused_functions(text: str, frames: dict) -> dict:
+    """fused computation name -> (instruction count, sorted wfjax function names in it)."""
+    import re
+
+    out, name, count, names = {}, None, 0, set()
+    for line in text.splitlines():
+        head = re.match(r"^(%fused_computation[.\w]*) ", line)
+        if head:
+            name, count, names = head.group(1), 0, set()
+        elif name and line.startswith("  %"):
+            count += 1
+            m = re.search(r"stack_frame_id=(\d+)", line)
+            if m:
+                names.add(frames.get(int(m.group(1)), "?"))
+        elif name and line.startswith("}"):
+            out[name] = (count, sorted(n for n in names if not n.startswith(("<", "?"))))
+            name = None
+    return out
+
+
+def fusion_profile(obj, gains, args, calls: int = 3) -> dict:
+    """Per-kernel time of one fitness call under ``jax.profiler`` (see the module docstring).
+
+    Returns:
+        ``kernels``: rows ``{name, share, us_per_step, ops, functions}`` of the kernels that
+        run once per step, largest first; ``recomputed``: for each wfjax function, in how
+        many of those kernels its code is emitted.
+    """
+    import collections
+    import gzip
+    import re
+    import tempfile
+
+    import jax
+
+    from wfjax import objective
+
+    fn = jax.jit(lambda g: objective.fitness(obj, g, args))
+    text = fn.lower(gains).compile().as_text()
+    fused = _fused_functions(text, _hlo_tables(text))
+    calls_of = dict(re.findall(r"%([\w.-]+) = [^\n]*? fusion\([^\n]*?calls=(%fused_computation[.\w]*)", text))
+    fn(gains).block_until_ready()
+    with tempfile.TemporaryDirectory() as folder:
+        jax.profiler.start_trace(folder)
+        for _ in range(calls):
+            fn(gains).block_until_ready()
+        jax.profiler.stop_trace()
+        trace = json.load(gzip.open(next(Path(folder).rglob("*.trace.json.gz"))))
+    total, count = collections.Counter(), collections.Counter()
+    for event in trace["traceEvents"]:
+        if event.get("ph") == "X" and event.get("name") in calls_of:
+            total[event["name"]] += event["dur"]
+            count[event["name"]] += 1
+    steps = obj.static.steps
+    per_step = {k: v for k, v in total.items() if count[k] >= calls * steps}  # the step's kernels
+    whole = sum(per_step.values())
+    rows = []
+    for k, v in sorted(per_step.items(), key=lambda kv: -kv[1]):
+        ops, functions = fused.get(calls_of[k], (0, []))
+        functions = [f for f in functions if not f.startswith(("map_candidates", "fusion_profile"))]
+        rows.append(
+            {
+                "name": k,
+                "share": v / whole,
+                "us_per_step": v / count[k],
+                "ops": ops,
+                "functions": functions,
+            }
+        )
+    recomputed = collections.Counter(f for r in rows for f in r["functions"])
+    return {"kernels": rows, "recomputed": dict(recomputed.most_common())}
 
 
 def measure(count: int) -> dict:
@@ -74,6 +177,9 @@ def measure(count: int) -> dict:
         out[f"per_step_us_{n}"] = 1000.0 * per_step
         out[f"per_candidate_step_ns_{n}"] = 1e6 * per_step / n
         out[f"per_call_ms_{n}"] = times[400] - 400 * per_step
+    obj, args = objective.nominal(cfg, batch=1000)
+    gains = jnp.asarray(np.random.default_rng(0).uniform(0, 1, (1000, 3)), jnp.float32)
+    out["fusions_1000"] = fusion_profile(obj, gains, args)
     free = wfjax.minimize(lambda g: jnp.sum(g, axis=1), dataclasses.replace(cfg, generations=300))
     out["ask_tell_ms_per_generation"] = free.timing.ms_per_generation
     return out
@@ -94,11 +200,17 @@ def main(argv=None):
         )
         rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
     args.json.write_text(json.dumps(rows, indent=2) + "\n")
-    keys = [k for k in rows[0] if k != "devices"]
+    keys = [k for k in rows[0] if k not in ("devices", "fusions_1000")]
     print("| quantity | " + " | ".join(f"{r['devices']} device(s)" for r in rows) + " |")
     print("|---|" + "---|" * len(rows))
     for k in keys:
         print(f"| {k} | " + " | ".join(f"{r[k]:.3g}" for r in rows) + " |")
+    for r in rows:
+        print(f"\nKernels of one step, 1000 candidates, {r['devices']} device(s) (share of kernel time):")
+        for k in r["fusions_1000"]["kernels"][:10]:
+            share, us, ops = f"{k['share']:6.1%}", f"{k['us_per_step']:6.2f} us", f"{k['ops']:3d} ops"
+            print(f"  {share} {us} {ops} {k['name']}: {', '.join(k['functions'])}")
+        print("  emitted into this many kernels:", r["fusions_1000"]["recomputed"])
 
 
 if __name__ == "__main__":

@@ -1,0 +1,36 @@
+"""The profiling helpers of benchmarks/profile.py read XLA's compiled HLO text: its source
+tables must still name the Python function whose code each fused kernel holds."""
+
+import importlib.util
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+# by path: the name "profile" is also a standard-library module
+_spec = importlib.util.spec_from_file_location(
+    "wfjax_bench_profile", Path(__file__).parent.parent / "benchmarks" / "profile.py"
+)
+bench_profile = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(bench_profile)
+
+
+def _scaled_sine(x):
+    return jnp.sin(x) * 2.0 + 1.0
+
+
+def _clipped_square(x):
+    return jnp.clip(x * x, 0.0, 3.0)
+
+
+def test_fused_kernels_name_the_functions_they_hold():
+    def both(x):
+        return _scaled_sine(x), jnp.sum(_clipped_square(x))
+
+    text = jax.jit(both).lower(jnp.ones((64,), jnp.float32)).compile().as_text()
+    fused = bench_profile._fused_functions(text, bench_profile._hlo_tables(text))
+    names = [functions for _, functions in fused.values()]
+    assert any("_scaled_sine" in f for f in names), fused
+    assert any("_clipped_square" in f for f in names), fused
+    # the two computations are independent: no kernel holds both
+    assert not any("_scaled_sine" in f and "_clipped_square" in f for f in names), fused
