@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import re
 import subprocess
 import sys
 import time
@@ -49,8 +50,6 @@ def _interleaved_ms(calls: dict, repeats: int) -> dict:
 
 def _hlo_tables(text: str) -> dict:
     """stack_frame_id -> name of the function at that frame, from a compiled module's text."""
-    import re
-
     sections, current = {}, None
     for line in text.splitlines():
         if line in ("FileNames", "FunctionNames", "FileLocations", "StackFrames"):
@@ -74,8 +73,6 @@ def _hlo_tables(text: str) -> dict:
 
 def _fused_functions(text: str, frames: dict) -> dict:
     """fused computation name -> (instruction count, sorted wfjax function names in it)."""
-    import re
-
     out, name, count, names = {}, None, 0, set()
     for line in text.splitlines():
         head = re.match(r"^(%fused_computation[.\w]*) ", line)
@@ -102,7 +99,6 @@ def fusion_profile(obj, gains, args, calls: int = 3) -> dict:
     """
     import collections
     import gzip
-    import re
     import tempfile
 
     import jax
