@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import wfjax
-from wfjax import diagnostics
+from wfjax import diagnostics, objective
 
 CFG = wfjax.TuneConfig()
 
@@ -71,11 +71,38 @@ def test_perturbed_gains_are_within_the_relative_size_and_fixed():
     assert p["perturbation"] == pytest.approx(0.05) and p["perturbation_p90"] == pytest.approx(0.17)
 
 
-def test_tune_result_carries_diagnostics_that_match_a_separate_computation(tmp_path):
-    result = wfjax.tune(dataclasses.replace(CFG, generations=20, chunk=10))
+@pytest.mark.parametrize("preset", ["l_room", "corridor"])
+def test_in_rollout_behaviour_matches_the_numpy_reference_on_trajectories(preset):
+    # Summary.straight_steps / clamp_fraction / heading_rms are summed inside the scoring
+    # call; diagnostics.behaviour computes them in float64 NumPy from the recorded path.
+    cfg = dataclasses.replace(CFG, course=wfjax.CourseConfig(preset=preset))
+    gains = np.array(
+        [[0.9, 0.08, 0.7], [0.3, 0.0, 0.3], [0.05, 0.0, 0.0], [0.99, 0.9, 0.01], [0.5, 0.5, 0.9]]
+    )
+    summary = wfjax.summarize(gains, cfg)
+    for k, g in enumerate(gains):
+        want = diagnostics.behaviour(wfjax.simulate(g, cfg), cfg)
+        got = diagnostics.summary_behaviour({f: np.asarray(v)[k] for f, v in summary._asdict().items()})
+        assert got["straight_steps"] == want["straight_steps"], g
+        if want["straight_steps"] == 0:
+            assert math.isnan(got["clamp_fraction"]) and math.isnan(got["heading_rms_deg"])
+            continue
+        assert got["clamp_fraction"] == pytest.approx(want["clamp_fraction"], abs=1e-6), g
+        assert got["heading_rms_deg"] == pytest.approx(want["heading_rms_deg"], rel=1e-4, abs=1e-4), g
+
+
+def test_tune_result_carries_diagnostics_that_match_a_separate_computation(tmp_path, monkeypatch):
+    def no_trajectory(*args, **kwargs):
+        raise AssertionError("tune compiled the trajectory program")
+
+    with monkeypatch.context() as patch:  # a result needs no trajectory (one compile fewer)
+        patch.setattr(objective, "trace", no_trajectory)
+        result = wfjax.tune(dataclasses.replace(CFG, generations=20, chunk=10))
     d = result.diagnostics
-    tr = wfjax.simulate(result.gains, CFG)
-    assert d["clamp_fraction"] == diagnostics.behaviour(tr, CFG)["clamp_fraction"]
+    want = diagnostics.behaviour(wfjax.simulate(result.gains, CFG), CFG)
+    assert d["straight_steps"] == want["straight_steps"]
+    assert d["clamp_fraction"] == pytest.approx(want["clamp_fraction"], abs=1e-6)
+    assert d["heading_rms_deg"] == pytest.approx(want["heading_rms_deg"], rel=1e-4, abs=1e-4)
     draws = diagnostics.perturbed_gains(np.array([result.gains], np.float32))[0]
     want = diagnostics.perturbation(result.fitness, wfjax.evaluate(draws, CFG))
     assert d["perturbation"] == pytest.approx(want["perturbation"], rel=1e-6, abs=1e-9)
@@ -85,10 +112,8 @@ def test_tune_result_carries_diagnostics_that_match_a_separate_computation(tmp_p
 
 
 def test_warnings_say_what_failed():
-    tr = fake_trajectory(
-        np.linspace(50.0, 150.0, 4), np.full(4, 20.0), np.radians([20, -20, 20, -20]), [4] * 4
-    )
-    d = diagnostics.diagnose((0.99999, 0.1, 0.1), 1.0, np.full(32, 1.5), tr, CFG)
+    summary = {"straight_steps": 4, "clamp_fraction": 1.0, "heading_rms": math.radians(20.0)}
+    d = diagnostics.diagnose((0.99999, 0.1, 0.1), 1.0, np.full(32, 1.5), summary, CFG)
     text = " | ".join(d["warnings"])
     assert "Kp is on the upper bound" in text and "widen encoding" in text
     assert "on its clamp on 100.0% of the straight steps" in text

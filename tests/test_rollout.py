@@ -118,6 +118,21 @@ def test_batch_equals_singles_bit_identical_and_no_recompile():
     assert objective.fitness._cache_size() == compiled
 
 
+@pytest.mark.parametrize(
+    "sim", [{}, {"integrator": "euler"}, {"substeps": 3}, {"objective": "itae", "effort_weight": 0.0}]
+)
+def test_rollouts_is_vmap_of_rollout_bit_identically(sim):
+    # rollouts traces the step once under vmap inside the scan; vmap(rollout) batches a scan.
+    cfg = with_sim(**sim)
+    params, static = wfjax.sim.sim_params(cfg)
+    gains = np.random.default_rng(2).uniform(0.0, 1.0, (12, 3)).astype(np.float32)
+    gains[3] = np.nan  # an invalid candidate in the batch
+    want = jax.jit(jax.vmap(lambda g: wfjax.sim.rollout(g, params, static)))(gains)
+    got = jax.jit(lambda g: wfjax.sim.rollouts(g, params, static))(gains)
+    chex.assert_trees_all_equal(got, want)
+    chex.assert_shape(got.fitness, (12,))
+
+
 def test_no_retrace_for_new_values_of_the_traced_parameters():
     # Speed, setpoint, walls' coordinates ... are traced: changing them does not retrace.
     params, static = wfjax.sim.sim_params(DEFAULT)

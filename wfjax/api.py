@@ -332,15 +332,15 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
     cfg = configs[0]
     shapes = np.zeros((len(configs), 3), np.float32)
     with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
-        # Compile the final scoring programs on the other core while the run compiles and runs;
+        # Compile the final scoring program on the other core while the run compiles and runs;
         # its result (or its exception) is collected below.
-        warm_up = pool.submit(_final_scores, shapes, cfg, True)
+        warm_up = pool.submit(_final_scores, shapes, cfg)
         with objective.precision_scope(cfg):
             obj, args = objective.from_config(cfg, batch=len(configs) * cfg.population)
             carry, histories, timing = driver.run(configs, obj, args, progress)
         warm_up.result()
     best_gains = np.asarray(carry.best_gains)
-    summaries, fitness, draws, trajectories = _final_scores(best_gains, cfg)
+    summaries, fitness, draws = _final_scores(best_gains, cfg)
     results = []
     for s, config in enumerate(configs):
         summary = {k: np.asarray(v)[s].item() for k, v in summaries._asdict().items()}
@@ -348,25 +348,24 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
             summary["nominal_fitness"] = summary["fitness"]
             summary["fitness"] = float(fitness[s])
         gains = tuple(float(g) for g in best_gains[s])
-        checks = diagnostics.diagnose(gains, summary["fitness"], draws[s], trajectories[s], config)
+        checks = diagnostics.diagnose(gains, summary["fitness"], draws[s], summary, config)
         results.append(
             TuneResult(gains, summary["fitness"], histories[s], timing, config, summary, versions(), checks)
         )
     return results
 
 
-def _final_scores(gains, cfg, warm_up: bool = False):
-    """Of the final (S, 3) gains: the nominal Summary, the objective's fitness, the fitness of
-    each one's perturbed draws (S, DRAWS) (one call with the gains themselves) and the nominal
-    Trajectories (only the first with ``warm_up``, which just compiles the programs)."""
+def _final_scores(gains, cfg):
+    """Of the final (S, 3) gains: the nominal Summary, the objective's fitness and the fitness
+    of each one's perturbed draws (S, DRAWS), in one call with the gains themselves (two with
+    ``cfg.robust``)."""
     draws = diagnostics.perturbed_gains(gains).reshape(-1, 3)
     batch = np.concatenate([gains, draws])
     summaries = summarize(batch, cfg)
     fitness = evaluate(batch, cfg) if cfg.robust.samples else summaries.fitness
     n = gains.shape[0]
     summaries = jax.tree_util.tree_map(lambda a: a[:n], summaries)
-    trajectories = [simulate(g, cfg) for g in (gains[:1] if warm_up else gains)]
-    return summaries, fitness[:n], fitness[n:].reshape(n, -1), trajectories
+    return summaries, fitness[:n], fitness[n:].reshape(n, -1)
 
 
 def tune(cfg: TuneConfig | None = None, progress: Progress | None = None) -> TuneResult:

@@ -8,6 +8,7 @@ Results are never overwritten without ``--force``, and every file is written who
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import dataclasses
 import math
 import os
@@ -209,12 +210,27 @@ def _plot_results(results, labels, out: Path, cfg):
     plotting.save(plotting.plot_error(trajectories, labels), out / "error.png")
 
 
+def _compile_trajectory(cfg) -> concurrent.futures.Future:
+    """Compile the trajectory program the figures need in a background thread, while the run
+    compiles and runs (a result no longer needs one): the returned future's ``result()`` waits."""
+    import numpy as np
+
+    import wfjax
+
+    pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
+    future = pool.submit(wfjax.simulate, np.zeros(3), cfg)
+    pool.shutdown(wait=False)
+    return future
+
+
 def cmd_tune(args) -> int:
     cfg = _config(args)
     out = Path(args.out)
     with _output(out, args.force, RESULT_FILES):
+        figures = _compile_trajectory(cfg)
         result = _tune_one(cfg)
         result.to_json(out / "result.json")
+        figures.result()
         _plot_results([result], [cfg.optimizer.upper()], out, cfg)
     print(f"wrote {', '.join(str(out / n) for n in RESULT_FILES)}")
     return 0
@@ -226,11 +242,13 @@ def cmd_compare(args) -> int:
     from wfjax import files
 
     with _output(out, args.force, COMPARE_FILES):
+        figures = _compile_trajectory(base)
         results = []
         for name in ("aca", "ga"):
             cfg = dataclasses.replace(base, optimizer=name)
             results.append(_tune_one(cfg))
             results[-1].to_json(out / f"{name}.json")
+        figures.result()
         _plot_results(results, ["ACA", "GA"], out, base)
         table = comparison_table(results)
         files.write_text(out / "summary.md", table + "\n")

@@ -5,7 +5,10 @@
 - ``clamp_fraction`` and ``heading_rms_deg`` on the straights (steps whose robot centre is more
   than ``STRAIGHT_CLEARANCE`` cm from every wall end point): how often the controller's command
   sits on its +-output_limit clamp, and the RMS of the heading against the nearest followed
-  wall. Saturating while turning a corner is fine; wobbling along a wall is not.
+  wall. Saturating while turning a corner is fine; wobbling along a wall is not. They are
+  summed inside the scoring call (``Summary.straight_steps``, ``clamp_fraction``,
+  ``heading_rms``; ``summary_behaviour``), in the configured precision, so a result needs no
+  trajectory; ``behaviour`` computes them from a Trajectory in NumPy (the reference).
 - ``perturbation``: the median relative change of the fitness over ``PERTURBATION_DRAWS`` draws
   of the gains moved by up to ``PERTURBATION_SIZE`` (relative, uniform), scored in one call;
   ``perturbation_p90`` the 90th percentile of the absolute change. A fitness that moves by much
@@ -14,9 +17,12 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-STRAIGHT_CLEARANCE = 40.0  # cm from every wall end point
+from wfjax.sim.rollout import STRAIGHT_CLEARANCE  # cm from every wall end point
+
 PERTURBATION_DRAWS = 32
 PERTURBATION_SIZE = 1e-3
 BOUND_TOLERANCE = 1e-3  # of the bound width
@@ -70,6 +76,18 @@ def behaviour(traj, cfg) -> dict:
     }
 
 
+def summary_behaviour(summary: dict) -> dict:
+    """``behaviour``'s dict from a run's summary (its in-rollout sums)."""
+    steps = int(summary["straight_steps"])
+    if steps == 0:
+        return {"clamp_fraction": float("nan"), "heading_rms_deg": float("nan"), "straight_steps": 0}
+    return {
+        "clamp_fraction": float(summary["clamp_fraction"]),
+        "heading_rms_deg": math.degrees(float(summary["heading_rms"])),
+        "straight_steps": steps,
+    }
+
+
 def at_bound(gains, cfg) -> dict:
     """{gain name: "lower" | "upper"} for gains within BOUND_TOLERANCE of a bound."""
     lower, upper = np.asarray(cfg.encoding.lower), np.asarray(cfg.encoding.upper)
@@ -92,9 +110,14 @@ def perturbation(fitness: float, draws: np.ndarray) -> dict:
     }
 
 
-def diagnose(gains, fitness: float, draws: np.ndarray, traj, cfg) -> dict:
-    """All checks of one result, with ``warnings``: one line of advice for each that fails."""
-    out = {"at_bound": at_bound(gains, cfg), **behaviour(traj, cfg), **perturbation(fitness, draws)}
+def diagnose(gains, fitness: float, draws: np.ndarray, summary: dict, cfg) -> dict:
+    """All checks of one result, with ``warnings``: one line of advice for each that fails.
+
+    Args:
+        gains: (3,) the result's gains. fitness: its fitness. draws: (DRAWS,) fitness of its
+            perturbed draws. summary: its nominal run's Summary as a dict. cfg: its TuneConfig.
+    """
+    out = {"at_bound": at_bound(gains, cfg), **summary_behaviour(summary), **perturbation(fitness, draws)}
     warnings = []
     for name, side in out["at_bound"].items():
         warnings.append(

@@ -95,7 +95,7 @@ class Objective(NamedTuple):
 
 
 def _rollouts(gains, params, static, key):
-    return jax.vmap(lambda g: sim.rollout(g, params, static, key))(gains)
+    return sim.rollouts(gains, params, static, key)
 
 
 def summaries(gains, params, static, key) -> sim.Summary:

@@ -15,7 +15,7 @@ Example::
 """
 
 from wfjax.sim.params import RolloutStatic, SimParams, plant_substeps, sim_params, wall_arrays
-from wfjax.sim.rollout import Summary, Trace, rollout
+from wfjax.sim.rollout import Summary, Trace, rollout, rollouts
 
 __all__ = [
     "RolloutStatic",
@@ -24,6 +24,7 @@ __all__ = [
     "Trace",
     "plant_substeps",
     "rollout",
+    "rollouts",
     "sim_params",
     "wall_arrays",
 ]

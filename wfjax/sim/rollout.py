@@ -43,6 +43,12 @@ class Summary(NamedTuple):
         true_mse: mean of (true wall distance - setpoint)^2 before any collision, cm^2.
         crashed: whether the body touched a wall. crash_step: first such step (steps if none).
         lost_steps: steps on which every ray missed. progress: along the followed wall, cm.
+        straight_steps: steps before any collision on the straights (robot centre farther
+            than ``STRAIGHT_CLEARANCE`` cm from every wall end point).
+        clamp_fraction: of those, the fraction whose turn command sat on its +-output_limit
+            clamp (0 if there are none).
+        heading_rms: RMS over those of the heading minus the direction of the nearest
+            followed wall, wrapped to [-pi, pi), rad (0 if there are none).
     """
 
     fitness: jax.Array
@@ -53,6 +59,16 @@ class Summary(NamedTuple):
     crash_step: jax.Array
     lost_steps: jax.Array
     progress: jax.Array
+    straight_steps: jax.Array
+    clamp_fraction: jax.Array
+    heading_rms: jax.Array
+
+
+# Steps whose robot centre is farther than this from every wall end point are "straights"
+# for the behaviour measures (Summary.clamp_fraction, heading_rms; wfjax.diagnostics), cm.
+STRAIGHT_CLEARANCE = 40.0
+# A turn command within this fraction of output_limit counts as on the clamp.
+_CLAMP_TOLERANCE = 1e-6
 
 
 class Trace(NamedTuple):
@@ -89,6 +105,9 @@ class _Carry(NamedTuple):
     true_sq: jax.Array
     alive_steps: jax.Array
     lost_steps: jax.Array
+    straight_steps: jax.Array
+    clamped_steps: jax.Array
+    heading_sq: jax.Array
 
 
 def _step_cost(objective, error, time):
@@ -106,10 +125,14 @@ def worst_step_cost(p: SimParams, static: RolloutStatic):
     return _step_cost(static.objective, worst_error, duration)
 
 
-def _arc_position(distance, along, p: SimParams):
-    """Arc length of the closest point on the followed wall, cm (``distance`` may be squared)."""
+def _nearest_followed(distance, p: SimParams):
+    """(num_walls,) one-hot of the followed wall closest to the robot (``distance`` may be squared)."""
     masked = jnp.where(p.followed > 0, distance, jnp.inf)
-    nearest = jax.nn.one_hot(jnp.argmin(masked), masked.shape[0], dtype=distance.dtype)
+    return jax.nn.one_hot(jnp.argmin(masked), masked.shape[0], dtype=distance.dtype)
+
+
+def _arc_position(nearest, along, p: SimParams):
+    """Arc length of the closest point on the followed wall, cm (``nearest``: its one-hot)."""
     return jnp.sum(nearest * (p.wall_arc + along * p.wall_len))
 
 
@@ -201,8 +224,31 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
     Returns:
         Summary, or (Summary, Trace) when ``record``.
     """
-    valid = jnp.all(jnp.isfinite(gains))
-    gains = jnp.where(valid, gains, 0.0)
+    init, step, finish = _parts(p, static, key, record)
+    gains, valid, carry0 = init(gains)
+    final, trace = jax.lax.scan(lambda c, t: step(gains, c, t), carry0, jnp.arange(static.steps))
+    summary = finish(valid, final)
+    return (summary, trace) if record else summary
+
+
+def rollouts(gains, p: SimParams, static: RolloutStatic, key=None) -> Summary:
+    """``vmap(rollout)`` of (N, 3) gains: the Summary of each, (N,) arrays.
+
+    The same arithmetic, with the scan outside and the vmap inside it: the step is traced
+    once as a batched function, where a vmapped scan re-batches its body until it finds
+    which carried values depend on the candidate (three passes here), a third of the
+    tracing time of the programs that call it. All candidates see the same noise (``key``).
+    """
+    init, step, finish = _parts(p, static, key, False)
+    gains, valid, carry0 = jax.vmap(init)(gains)
+    batched_step = jax.vmap(step, in_axes=(0, 0, None))
+    final, _ = jax.lax.scan(lambda c, t: batched_step(gains, c, t), carry0, jnp.arange(static.steps))
+    return jax.vmap(finish)(valid, final)
+
+
+def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
+    """The rollout as ``init(gains) -> (gains, valid, carry)``, ``step(gains, carry, t) ->
+    (carry, Trace or None)`` and ``finish(valid, carry) -> Summary``, each of one robot."""
     dtype = p.dt.dtype
     c_worst = worst_step_cost(p, static)
     crash_cost = p.crash_weight * c_worst
@@ -224,6 +270,7 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
     error0 = jnp.min(sense(x0, y0, jnp.cos(theta0), jnp.sin(theta0), 0)) - p.setpoint
     zero = jnp.zeros((), dtype)
     cruise = p.speed / p.wheel_radius  # the robot starts driving straight at its speed
+
     carry0 = _Carry(
         x0,
         y0,
@@ -232,7 +279,10 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
         (jnp.cos(theta0), jnp.sin(theta0)) if static.small_turns else None,
         _controller.pid_init(error0),
         jnp.array(True),
-        _arc_position(dist0, along0, p),
+        _arc_position(_nearest_followed(dist0, p), along0, p),
+        zero,
+        zero,
+        zero,
         zero,
         zero,
         zero,
@@ -241,14 +291,23 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
         zero,
         zero,
     )
+    # For the behaviour measures: every wall end point, the direction of every wall (rad).
+    wall_ends = jnp.concatenate([p.wall_start, p.wall_start + p.wall_vec])
+    wall_direction = jnp.arctan2(p.wall_vec[:, 1], p.wall_vec[:, 0])
+    clearance_sq = jnp.asarray(STRAIGHT_CLEARANCE * STRAIGHT_CLEARANCE, dtype)
 
-    def step(carry: _Carry, t):
+    def init(gains):  # invalid gains (NaN, inf) run as zeros and score the worst fitness
+        valid = jnp.all(jnp.isfinite(gains))
+        return jnp.where(valid, gains, 0.0), valid, carry0
+
+    def step(gains, carry: _Carry, t):
         distance_sq, along = _sensor.wall_distances_squared(
             carry.x, carry.y, p.wall_start, p.wall_vec, p.wall_inv_len2
         )
         wall_distance = jnp.sqrt(jnp.min(distance_sq))
         alive = carry.alive & (wall_distance > p.body_radius)
-        arc = _arc_position(distance_sq, along, p)
+        nearest = _nearest_followed(distance_sq, p)
+        arc = _arc_position(nearest, along, p)
         progress = carry.progress + jnp.where(alive, _unwrap(arc - carry.arc, p.loop_length), 0.0)
         if static.small_turns:  # carried, rotated with the heading (no trig per step)
             cos_heading, sin_heading = carry.heading_cs
@@ -277,6 +336,10 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
         effort = carry.effort + live * u * u
         step_cost = error_cost + p.effort_weight * u * u if static.effort else error_cost
         true_error = wall_distance - p.setpoint
+        end_sq = jnp.min((carry.x - wall_ends[:, 0]) ** 2 + (carry.y - wall_ends[:, 1]) ** 2)
+        straight = (alive & (end_sq > clearance_sq)).astype(dtype)
+        clamped = jnp.abs(u) >= p.output_limit * (1.0 - _CLAMP_TOLERANCE)
+        heading = jnp.remainder(carry.theta - jnp.sum(nearest * wall_direction) + jnp.pi, 2 * jnp.pi) - jnp.pi
         new = _Carry(
             x,
             y,
@@ -293,6 +356,9 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
             true_sq=carry.true_sq + live * true_error * true_error,
             alive_steps=carry.alive_steps + live,
             lost_steps=carry.lost_steps + live * (error >= p.max_range - p.setpoint),
+            straight_steps=carry.straight_steps + straight,
+            clamped_steps=carry.clamped_steps + straight * clamped,
+            heading_sq=carry.heading_sq + straight * heading * heading,
         )
         if not record:
             return new, None
@@ -300,25 +366,29 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
             carry.x, carry.y, carry.theta, ranges, error, omega, -u, wall_distance, ~alive, progress
         )
 
-    final, trace = jax.lax.scan(step, carry0, jnp.arange(static.steps))
-    steps = jnp.asarray(static.steps, dtype)
-    target = p.min_progress * p.speed * steps * p.dt
-    shortfall = jnp.clip(1.0 - final.progress / jnp.where(target > 0, target, 1.0), 0.0, 1.0)
-    shortfall = jnp.where(target > 0, shortfall, 0.0)
-    fitness = final.cost / steps + p.stall_weight * c_worst * shortfall
-    worst = crash_cost + p.stall_weight * c_worst
-    objective = final.objective / jnp.maximum(final.alive_steps, 1.0)
-    if static.objective == "rmse":
-        fitness, worst, objective = jnp.sqrt(fitness), jnp.sqrt(worst), jnp.sqrt(objective)
-    fitness = jnp.where(valid & jnp.isfinite(fitness), fitness, worst)
-    summary = Summary(
-        fitness=fitness,
-        objective=jnp.where(valid, objective, worst),
-        effort=final.effort / jnp.maximum(final.alive_steps, 1.0),
-        true_mse=final.true_sq / jnp.maximum(final.alive_steps, 1.0),
-        crashed=~final.alive | ~valid,
-        crash_step=jnp.where(valid, final.alive_steps, 0.0).astype(jnp.int32),
-        lost_steps=final.lost_steps.astype(jnp.int32),
-        progress=final.progress,
-    )
-    return (summary, trace) if record else summary
+    def finish(valid, final: _Carry) -> Summary:
+        steps = jnp.asarray(static.steps, dtype)
+        target = p.min_progress * p.speed * steps * p.dt
+        shortfall = jnp.clip(1.0 - final.progress / jnp.where(target > 0, target, 1.0), 0.0, 1.0)
+        shortfall = jnp.where(target > 0, shortfall, 0.0)
+        fitness = final.cost / steps + p.stall_weight * c_worst * shortfall
+        worst = crash_cost + p.stall_weight * c_worst
+        objective = final.objective / jnp.maximum(final.alive_steps, 1.0)
+        if static.objective == "rmse":
+            fitness, worst, objective = jnp.sqrt(fitness), jnp.sqrt(worst), jnp.sqrt(objective)
+        fitness = jnp.where(valid & jnp.isfinite(fitness), fitness, worst)
+        return Summary(
+            fitness=fitness,
+            objective=jnp.where(valid, objective, worst),
+            effort=final.effort / jnp.maximum(final.alive_steps, 1.0),
+            true_mse=final.true_sq / jnp.maximum(final.alive_steps, 1.0),
+            crashed=~final.alive | ~valid,
+            crash_step=jnp.where(valid, final.alive_steps, 0.0).astype(jnp.int32),
+            lost_steps=final.lost_steps.astype(jnp.int32),
+            progress=final.progress,
+            straight_steps=final.straight_steps.astype(jnp.int32),
+            clamp_fraction=final.clamped_steps / jnp.maximum(final.straight_steps, 1.0),
+            heading_rms=jnp.sqrt(final.heading_sq / jnp.maximum(final.straight_steps, 1.0)),
+        )
+
+    return init, step, finish
