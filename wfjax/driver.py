@@ -12,6 +12,7 @@ stages one after another, each later stage starting from the best gains so far.
 from __future__ import annotations
 
 import collections
+import concurrent.futures
 import dataclasses
 import functools
 import os
@@ -199,7 +200,7 @@ def _init_carry(optimizer, seeds, opt_params):
 def stacked_params(configs, name: str):
     """Optimiser ``name``'s params of each configuration, stacked on a leading colony axis."""
     parts = [optimizers.params(c, name) for c in configs]
-    return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *parts)
+    return jax.tree_util.tree_map(lambda *leaves: jax.device_put(np.stack(leaves)), *parts)
 
 
 def stage_configs(configs, name: str, first: bool):
@@ -230,7 +231,7 @@ def run(configs, objective, args, progress: Progress | None = None):
         opt_params = stacked_params(stage, name)
         if carry is None:
             seeds = np.asarray([c.seed for c in stage], np.uint32)
-            carry = _init_carry(optimizer, seeds, opt_params)
+            carry, compile_s = _first_carry(stage[0], optimizer, seeds, opt_params, objective, args)
         else:  # start from the best so far, keeping its record (never worse than before)
             start = jax.vmap(optimizer.init_at)(jnp.asarray(carry.best_gains), opt_params)
             carry = carry._replace(opt_state=start)
@@ -244,6 +245,18 @@ def run(configs, objective, args, progress: Progress | None = None):
     return carry, histories, Timing(compile_s, run_s, 1000.0 * run_s / generations)
 
 
+def _first_carry(cfg, optimizer, seeds, opt_params, objective, args):
+    """The colonies' initial Carry, computed (and its small program compiled) on another
+    thread while the first chunk compiles here from the carry's shapes; returns (carry, the
+    chunk's compile seconds). The chunk is then in the cache for ``_run_chunks``."""
+    shapes = jax.eval_shape(_init_carry, optimizer, seeds, opt_params)
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
+        init = pool.submit(_init_carry, optimizer, seeds, opt_params)
+        length = min(cfg.chunk, cfg.generations)
+        _, seconds = _compiled_chunk(shapes, np.int32(0), args, opt_params, optimizer, objective, length)
+        return init.result(), seconds
+
+
 def _concat(a: History, b: History) -> History:
     return History(*(np.concatenate(parts) for parts in zip(a, b, strict=True)))
 
@@ -254,7 +267,7 @@ def _run_chunks(cfg, optimizer, opt_params, carry, objective, args, progress):
     done = 0
     while done < cfg.generations:
         length = min(cfg.chunk, cfg.generations - done)
-        first = jnp.asarray(done, jnp.int32)
+        first = np.int32(done)
         executable, seconds = _compiled_chunk(carry, first, args, opt_params, optimizer, objective, length)
         compile_s += seconds
         start = time.perf_counter()

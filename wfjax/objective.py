@@ -122,7 +122,15 @@ def _nominal_args(course, robot, sensor, controller, simulation, dtype, num_devi
 @functools.lru_cache(maxsize=16)
 def _default_key(seed: int, x64: bool, num_devices: int, count: int):
     del x64, num_devices  # part of the key
-    return devices.replicate(jax.random.key(seed), count)
+    return devices.replicate(host_key(seed), count)
+
+
+def host_key(seed: int) -> jax.Array:
+    """``jax.random.key(seed)`` built on the host: for the default threefry PRNG a seed in
+    [0, 2^32) is the key data (0, seed), which needs no compiled call (``key`` compiles one)."""
+    if jax.config.jax_default_prng_impl == "threefry2x32" and 0 <= seed < 2**32:
+        return jax.random.wrap_key_data(np.asarray([0, seed], np.uint32), impl="threefry2x32")
+    return jax.random.key(seed)
 
 
 _ROBUST: dict = {}  # scenario stacks, keyed on the sections they depend on

@@ -27,6 +27,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 State = Any
 Params = Any
@@ -143,8 +144,8 @@ def params(cfg, name: str | None = None) -> Params:
 
 
 def scalar(value) -> jax.Array:
-    """A () float32 hyperparameter."""
-    return jnp.asarray(value, jnp.float32)
+    """A () float32 hyperparameter (a host value moved, not converted by a compiled call)."""
+    return jax.device_put(np.asarray(value, np.float32))
 
 
 def sanitize(fitness: jax.Array) -> jax.Array:

@@ -120,8 +120,8 @@ def _sim_params(course, robot, sensor, controller, simulation, dtype):
     substeps = plant_substeps(r, m)
     lag = _robot.lag_coefficients(r.motor_tau, m.dt / substeps)
 
-    def arr(v):
-        return jnp.asarray(v, dtype=dtype)
+    def arr(v):  # NumPy, then one transfer: jnp.asarray would compile a conversion per shape
+        return jax.device_put(np.asarray(v, dtype=dtype))
 
     params = SimParams(
         wall_start=arr(w["start"]),
