@@ -133,6 +133,36 @@ def test_rollouts_is_vmap_of_rollout_bit_identically(sim):
     chex.assert_shape(got.fitness, (12,))
 
 
+@pytest.mark.parametrize(
+    "sim, n",
+    [
+        ({}, 1),
+        ({}, 17),
+        ({}, 34),
+        ({"precision": "float64"}, 9),
+        ({"integrator": "euler"}, 9),
+        ({"substeps": 3, "objective": "itae"}, 9),
+        ({"noise_std": 1.0}, 9),
+    ],
+)
+def test_final_summaries_compile_gives_the_bits_of_the_default_compile(sim, n):
+    # A result's final summaries are compiled with XLA's older loop emitters
+    # (objective.one_shot_options: half the compile); they must not change a bit.
+    assert objective.one_shot_options(), "on CPU the final summaries use other compile options"
+    sim = dict(sim)
+    noise = sim.pop("noise_std", 0.0)
+    cfg = dataclasses.replace(with_sim(**sim), sensor=dataclasses.replace(DEFAULT.sensor, noise_std=noise))
+    gains = np.random.default_rng(n).uniform(0.0, 1.0, (n, 3))
+    with objective.precision_scope(cfg):
+        obj, (params, key) = objective.nominal(cfg, batch=n)
+        batch = jax.numpy.asarray(gains, cfg.simulation.precision)
+        plain = jax.jit(objective.summaries, static_argnames=("static",))
+        chex.assert_trees_all_equal(
+            objective.compiled_summaries(batch, params, obj.static, key),
+            plain(batch, params, obj.static, key),
+        )
+
+
 def test_no_retrace_for_new_values_of_the_traced_parameters():
     # Speed, setpoint, walls' coordinates ... are traced: changing them does not retrace.
     params, static = wfjax.sim.sim_params(DEFAULT)

@@ -227,10 +227,30 @@ def value_and_gradient(objective: Objective, gains, args):
     return objective.value_and_gradient(gains, args)
 
 
-compiled_summaries = jax.jit(summaries, static_argnames=("static",))
+def one_shot_options() -> dict:
+    """XLA compile options of ``compiled_summaries``, the program that scores a result's final
+    gains (and their perturbed draws) once: on CPU, XLA's older loop emitters
+    (``xla_cpu_use_fusion_emitters=False``), which compile it in about half the time (0.5
+    against 0.95 s for the final summaries of a tune) with the same bits as the default
+    compile (tested over batch sizes and models). The MLIR fusion emitters stay for the
+    optimisers' calls, which they run up to 1.4x faster at 1000 candidates. None elsewhere."""
+    return {"xla_cpu_use_fusion_emitters": False} if jax.default_backend() == "cpu" else {}
+
+
+@functools.cache
+def _one_shot(fn, static_argnames: tuple):
+    # Built on first use: the backend (and so the options) is known only once JAX has started.
+    return jax.jit(fn, static_argnames=static_argnames, compiler_options=one_shot_options())
+
+
+def compiled_summaries(gains, params, static, key) -> sim.Summary:
+    """Compiled ``summaries`` (with ``one_shot_options``)."""
+    return _one_shot(summaries, ("static",))(gains, params, static, key)
 
 
 @functools.partial(jax.jit, static_argnames=("static",))
 def trace(gains, params, static, key):
-    """Compiled trajectory path of one (3,) gain set: (Summary, Trace)."""
+    """Compiled trajectory path of one (3,) gain set: (Summary, Trace). Not with
+    ``one_shot_options``: one unbatched robot is scalar code, which the older emitters round
+    differently in the last bit."""
     return sim.rollout(gains, params, static, key, record=True)
