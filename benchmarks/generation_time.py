@@ -235,6 +235,33 @@ def scaling(cfg, quick, repeats):
     return table
 
 
+def cold_starts(runs: int) -> dict:
+    """The default ``tune()`` as the first thing in ``runs`` fresh processes, no compilation
+    cache: wall and CPU seconds of the call (CPU: all threads, so that the compile's work is
+    seen even where its threads overlap), and its compile seconds. One sample moves by 30% on
+    a shared machine; the median of several is the number to compare."""
+    code = (
+        "import json, resource, time, wfjax; wfjax.use_cpu_cores(); u = resource.getrusage(0); "
+        "t = time.perf_counter(); r = wfjax.tune(wfjax.TuneConfig()); wall = time.perf_counter() - t; "
+        "v = resource.getrusage(0); cpu = v.ru_utime - u.ru_utime + v.ru_stime - u.ru_stime; "
+        "print(json.dumps([wall, cpu, r.timing.compile_s]))"
+    )
+    command = [sys.executable, "-c", code]
+    runs_out = [subprocess.run(command, capture_output=True, text=True, check=True) for _ in range(runs)]
+    samples = [json.loads(r.stdout) for r in runs_out]
+    wall, cpu, compile_s = (np.asarray(column) for column in zip(*samples, strict=True))
+    return {
+        "runs": runs,
+        "wall_s": wall.tolist(),
+        "cpu_s": cpu.tolist(),
+        "compile_s": compile_s.tolist(),
+        "median_wall_s": float(np.median(wall)),
+        "min_wall_s": float(wall.min()),
+        "median_cpu_s": float(np.median(cpu)),
+        "median_compile_s": float(np.median(compile_s)),
+    }
+
+
 def compilation_cache_check():
     """The default tune (300 generations) in two fresh processes sharing a compilation cache (as
     the command line does by default): compile seconds and ``tune()`` wall seconds of each."""
@@ -303,6 +330,7 @@ def main(argv=None):
         cfg, list(range(3 if args.quick else 10)), out["aca_ms_per_generation"], out["ga_ms_per_generation"]
     )
     out["compilation_cache"] = compilation_cache_check()
+    out["cold_starts"] = cold_starts(3 if args.quick else 7)
 
     # 3b. wfjax at 1000 candidates, for the strongest peer's comparison.
     big = dataclasses.replace(cfg, population=1000)
@@ -395,6 +423,10 @@ def markdown(o) -> str:
         f"{o['compilation_cache']['warm_compile_s']:.2f} s warm; default `wfjax.tune()` "
         f"{o['compilation_cache']['cold_tune_wall_s']:.2f} s cold, "
         f"{o['compilation_cache']['warm_tune_wall_s']:.2f} s with the cache warm (the CLI's default).",
+        f"Cold starts (the default `tune()` first in {o['cold_starts']['runs']} fresh processes, no cache): "
+        f"median {o['cold_starts']['median_wall_s']:.2f} s wall (min {o['cold_starts']['min_wall_s']:.2f}), "
+        f"{o['cold_starts']['median_cpu_s']:.2f} s of CPU, "
+        f"compile {o['cold_starts']['median_compile_s']:.2f} s.",
         "",
         "| population | ms | | steps | ms | fitness-path memory | trajectory memory | | walls | ms |",
         "|---:|---:|---|---:|---:|---:|---:|---|---:|---:|",
