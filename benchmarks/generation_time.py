@@ -235,23 +235,29 @@ def scaling(cfg, quick, repeats):
     return table
 
 
-def cold_starts(runs: int) -> dict:
-    """The default ``tune()`` as the first thing in ``runs`` fresh processes, no compilation
-    cache: wall and CPU seconds of the call (CPU: all threads, so that the compile's work is
-    seen even where its threads overlap), and its compile seconds. One sample moves by 30% on
-    a shared machine; the median of several is the number to compare."""
-    code = (
-        "import json, resource, time, wfjax; wfjax.use_cpu_cores(); u = resource.getrusage(0); "
-        "t = time.perf_counter(); r = wfjax.tune(wfjax.TuneConfig()); wall = time.perf_counter() - t; "
-        "v = resource.getrusage(0); cpu = v.ru_utime - u.ru_utime + v.ru_stime - u.ru_stime; "
-        "print(json.dumps([wall, cpu, r.timing.compile_s]))"
-    )
-    command = [sys.executable, "-c", code]
-    runs_out = [subprocess.run(command, capture_output=True, text=True, check=True) for _ in range(runs)]
-    samples = [json.loads(r.stdout) for r in runs_out]
-    wall, cpu, compile_s = (np.asarray(column) for column in zip(*samples, strict=True))
+_COLD_CODE = (
+    "import json, resource, time, wfjax; wfjax.use_cpu_cores(); u = resource.getrusage(0); "
+    "t = time.perf_counter(); r = wfjax.tune(wfjax.TuneConfig()); wall = time.perf_counter() - t; "
+    "v = resource.getrusage(0); cpu = v.ru_utime - u.ru_utime + v.ru_stime - u.ru_stime; "
+    "print(json.dumps([wall, cpu, r.timing.compile_s, wfjax.__file__]))"
+)
+
+
+def _cold_run(checkout: Path | None = None) -> list:
+    """One default ``tune()`` first thing in a fresh process (of ``checkout``'s wfjax if given)."""
+    # python -c puts its working directory first on sys.path: run in the checkout to import it.
+    folder = Path(__file__).resolve().parent.parent if checkout is None else Path(checkout)
+    env = dict(os.environ, WFJAX_COMPILATION_CACHE="off", PYTHONPATH=str(folder))
+    command = [sys.executable, "-c", _COLD_CODE]
+    run = subprocess.run(command, capture_output=True, text=True, check=True, env=env, cwd=folder)
+    return json.loads(run.stdout)
+
+
+def _cold_stats(samples: list) -> dict:
+    wall, cpu, compile_s = (np.asarray(column, float) for column in list(zip(*samples, strict=True))[:3])
     return {
-        "runs": runs,
+        "runs": len(samples),
+        "wfjax": samples[0][3],
         "wall_s": wall.tolist(),
         "cpu_s": cpu.tolist(),
         "compile_s": compile_s.tolist(),
@@ -260,6 +266,24 @@ def cold_starts(runs: int) -> dict:
         "median_cpu_s": float(np.median(cpu)),
         "median_compile_s": float(np.median(compile_s)),
     }
+
+
+def cold_starts(runs: int, against: Path | None = None) -> dict:
+    """The default ``tune()`` as the first thing in ``runs`` fresh processes, no compilation
+    cache: wall and CPU seconds of the call (CPU: all threads, so that the compile's work shows
+    where its threads overlap) and its compile seconds. One sample moves by 30% on a shared
+    machine; the median of several is the number to compare. ``against``: another checkout of
+    wfjax (a folder holding its ``wfjax/``, e.g. a ``git worktree`` of an older commit), timed in
+    runs that alternate with these, so that both see the same machine; under ``"against"``."""
+    mine, other = [], []
+    for _ in range(runs):
+        mine.append(_cold_run())
+        if against is not None:
+            other.append(_cold_run(against))
+    out = _cold_stats(mine)
+    if against is not None:
+        out["against"] = _cold_stats(other)
+    return out
 
 
 def compilation_cache_check():
@@ -291,6 +315,12 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats, seeds and sizes")
     parser.add_argument("--json", type=Path, help="also write the numbers to this JSON file")
+    parser.add_argument(
+        "--cold", action="store_true", help="only the cold start: fresh processes, with and without the cache"
+    )
+    parser.add_argument(
+        "--against", type=Path, help="with --cold: also time this checkout of wfjax, alternating runs"
+    )
     args = parser.parse_args(argv)
     repeats = 20 if args.quick else 40
     cfg = wfjax.TuneConfig()
@@ -302,6 +332,21 @@ def main(argv=None):
         "jax_version": jax.__version__,
         "quick": args.quick,
     }
+    if args.cold:
+        out["cold_starts"] = cold_starts(3 if args.quick else 7, args.against)
+        out["compilation_cache"] = compilation_cache_check()
+        for c in (out["cold_starts"], out["cold_starts"].get("against")):
+            if c:
+                print(
+                    f"{c['wfjax']}: cold starts ({c['runs']} fresh processes, no cache): median "
+                    f"{c['median_wall_s']:.2f} s wall (min {c['min_wall_s']:.2f}; "
+                    f"{', '.join(f'{w:.2f}' for w in c['wall_s'])}), {c['median_cpu_s']:.2f} s of CPU, "
+                    f"compile {c['median_compile_s']:.2f} s."
+                )
+        print(f"With the compilation cache warm: {out['compilation_cache']['warm_tune_wall_s']:.2f} s.")
+        if args.json:
+            args.json.write_text(json.dumps(out, indent=1))
+        return
 
     # 1. The whole default run, compile included (first thing: nothing is compiled yet).
     wall, result = tune_wall_s(cfg)
@@ -330,7 +375,7 @@ def main(argv=None):
         cfg, list(range(3 if args.quick else 10)), out["aca_ms_per_generation"], out["ga_ms_per_generation"]
     )
     out["compilation_cache"] = compilation_cache_check()
-    out["cold_starts"] = cold_starts(3 if args.quick else 7)
+    out["cold_starts"] = cold_starts(3 if args.quick else 7, args.against)
 
     # 3b. wfjax at 1000 candidates, for the strongest peer's comparison.
     big = dataclasses.replace(cfg, population=1000)
