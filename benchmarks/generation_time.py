@@ -280,10 +280,16 @@ def cold_starts(runs: int, against: Path | None = None) -> dict:
         mine.append(_cold_run())
         if against is not None:
             other.append(_cold_run(against))
-    out = _cold_stats(mine)
+    out = {**_cold_stats(mine), "commit": _commit(Path(__file__).resolve().parent.parent)}
     if against is not None:
-        out["against"] = _cold_stats(other)
+        out["against"] = {**_cold_stats(other), "commit": _commit(Path(against))}
     return out
+
+
+def _commit(folder: Path) -> str | None:
+    """The git commit a checkout is at (None outside git); uncommitted changes not shown."""
+    run = subprocess.run(["git", "-C", str(folder), "rev-parse", "HEAD"], capture_output=True, text=True)
+    return run.stdout.strip() or None
 
 
 def compilation_cache_check():
@@ -338,7 +344,8 @@ def main(argv=None):
         for c in (out["cold_starts"], out["cold_starts"].get("against")):
             if c:
                 print(
-                    f"{c['wfjax']}: cold starts ({c['runs']} fresh processes, no cache): median "
+                    f"{c['wfjax']} ({(c['commit'] or '?')[:7]}): cold starts ({c['runs']} fresh processes, "
+                    "no cache): median "
                     f"{c['median_wall_s']:.2f} s wall (min {c['min_wall_s']:.2f}; "
                     f"{', '.join(f'{w:.2f}' for w in c['wall_s'])}), {c['median_cpu_s']:.2f} s of CPU, "
                     f"compile {c['median_compile_s']:.2f} s."
