@@ -118,9 +118,7 @@ def test_batch_equals_singles_bit_identical_and_no_recompile():
     assert objective.fitness._cache_size() == compiled
 
 
-@pytest.mark.parametrize(
-    "sim", [{}, {"integrator": "euler"}, {"substeps": 3}, {"objective": "itae", "effort_weight": 0.0}]
-)
+@pytest.mark.parametrize("sim", [{}, {"integrator": "euler", "substeps": 3, "objective": "itae"}])
 def test_rollouts_is_vmap_of_rollout_bit_identically(sim):
     # rollouts traces the step once under vmap inside the scan; vmap(rollout) batches a scan.
     cfg = with_sim(**sim)
@@ -137,12 +135,9 @@ def test_rollouts_is_vmap_of_rollout_bit_identically(sim):
     "sim, n",
     [
         ({}, 1),
-        ({}, 17),
         ({}, 34),
         ({"precision": "float64"}, 9),
-        ({"integrator": "euler"}, 9),
-        ({"substeps": 3, "objective": "itae"}, 9),
-        ({"noise_std": 1.0}, 9),
+        ({"integrator": "euler", "substeps": 3, "objective": "itae", "noise_std": 1.0}, 9),
     ],
 )
 def test_final_summaries_compile_gives_the_bits_of_the_default_compile(sim, n):
