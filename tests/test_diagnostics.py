@@ -114,6 +114,11 @@ def test_tune_result_carries_diagnostics_that_match_a_separate_computation(tmp_p
 def test_warnings_say_what_failed():
     summary = {"straight_steps": 4, "clamp_fraction": 1.0, "heading_rms": math.radians(20.0)}
     d = diagnostics.diagnose((0.99999, 0.1, 0.1), 1.0, np.full(32, 1.5), summary, CFG)
+    tr = fake_trajectory(
+        np.linspace(50.0, 150.0, 4), np.full(4, 20.0), np.radians([20, -20, 20, -20]), [4] * 4
+    )  # the same run as a path: the same checks
+    from_path = diagnostics.diagnose((0.99999, 0.1, 0.1), 1.0, np.full(32, 1.5), tr, CFG)
+    assert from_path["warnings"] == d["warnings"]
     text = " | ".join(d["warnings"])
     assert "Kp is on the upper bound" in text and "widen encoding" in text
     assert "on its clamp on 100.0% of the straight steps" in text

@@ -110,14 +110,16 @@ def perturbation(fitness: float, draws: np.ndarray) -> dict:
     }
 
 
-def diagnose(gains, fitness: float, draws: np.ndarray, summary: dict, cfg) -> dict:
+def diagnose(gains, fitness: float, draws: np.ndarray, run, cfg) -> dict:
     """All checks of one result, with ``warnings``: one line of advice for each that fails.
 
     Args:
         gains: (3,) the result's gains. fitness: its fitness. draws: (DRAWS,) fitness of its
-            perturbed draws. summary: its nominal run's Summary as a dict. cfg: its TuneConfig.
+            perturbed draws. run: its nominal run, as a Summary dict (what ``tune`` passes) or
+            a Trajectory (``behaviour`` is then computed from the path). cfg: its TuneConfig.
     """
-    out = {"at_bound": at_bound(gains, cfg), **summary_behaviour(summary), **perturbation(fitness, draws)}
+    checks = behaviour(run, cfg) if hasattr(run, "theta") else summary_behaviour(run)
+    out = {"at_bound": at_bound(gains, cfg), **checks, **perturbation(fitness, draws)}
     warnings = []
     for name, side in out["at_bound"].items():
         warnings.append(
