@@ -21,7 +21,10 @@ import math
 
 import numpy as np
 
-from wfjax.sim.rollout import STRAIGHT_CLEARANCE  # cm from every wall end point
+from wfjax.sim.rollout import (
+    CLAMP_TOLERANCE,
+    STRAIGHT_CLEARANCE,
+)  # STRAIGHT_CLEARANCE: cm from every wall end
 
 PERTURBATION_DRAWS = 32
 PERTURBATION_SIZE = 1e-3
@@ -67,7 +70,7 @@ def behaviour(traj, cfg) -> dict:
     if not straight.any():
         return {"clamp_fraction": float("nan"), "heading_rms_deg": float("nan"), "straight_steps": 0}
     limit = cfg.controller.output_limit
-    clamped = np.abs(np.asarray(traj.omega_command)) >= limit * (1 - 1e-6)
+    clamped = np.abs(np.asarray(traj.omega_command)) >= limit * (1 - CLAMP_TOLERANCE)
     heading = heading_errors(traj, cfg)[straight]
     return {
         "clamp_fraction": float(clamped[straight].mean()),

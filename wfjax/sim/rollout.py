@@ -68,7 +68,7 @@ class Summary(NamedTuple):
 # for the behaviour measures (Summary.clamp_fraction, heading_rms; wfjax.diagnostics), cm.
 STRAIGHT_CLEARANCE = 40.0
 # A turn command within this fraction of output_limit counts as on the clamp.
-_CLAMP_TOLERANCE = 1e-6
+CLAMP_TOLERANCE = 1e-6
 
 
 class Trace(NamedTuple):
@@ -338,7 +338,7 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
         true_error = wall_distance - p.setpoint
         end_sq = jnp.min((carry.x - wall_ends[:, 0]) ** 2 + (carry.y - wall_ends[:, 1]) ** 2)
         straight = (alive & (end_sq > clearance_sq)).astype(dtype)
-        clamped = jnp.abs(u) >= p.output_limit * (1.0 - _CLAMP_TOLERANCE)
+        clamped = jnp.abs(u) >= p.output_limit * (1.0 - CLAMP_TOLERANCE)
         heading = jnp.remainder(carry.theta - jnp.sum(nearest * wall_direction) + jnp.pi, 2 * jnp.pi) - jnp.pi
         new = _Carry(
             x,
