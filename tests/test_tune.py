@@ -42,6 +42,18 @@ def test_result_fitness_is_evaluate_of_gains_and_history_is_consistent():
     assert result.timing.ms_per_generation > 0 and result.timing.run_s > 0
 
 
+@pytest.mark.parametrize("optimizer", ["aca", "acor"])
+def test_tune_in_float64_keeps_the_optimiser_in_float32_and_scores_like_evaluate(optimizer):
+    # Under x64 an optimiser's update (the ACA's visibility, ACOR's archive) was promoted to
+    # float64 and the generation scan refused the carry; the state now keeps its dtypes.
+    sim = dataclasses.replace(SHORT.simulation, precision="float64")
+    cfg = dataclasses.replace(SHORT, optimizer=optimizer, generations=6, chunk=3, simulation=sim)
+    result = wfjax.tune(cfg)
+    assert result.fitness == float(wfjax.evaluate(result.gains, cfg)[0])
+    assert result.history.best_gains.dtype == np.float32
+    assert np.all(np.diff(result.history.best_fitness) <= 0)
+
+
 def test_second_tune_does_not_recompile():
     wfjax.tune(SHORT)
     again = wfjax.tune(dataclasses.replace(SHORT, seed=5))

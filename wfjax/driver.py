@@ -56,6 +56,10 @@ def _generation(optimizer, objective, args, opt_params, carry: Carry, generation
         opt_state = jax.vmap(optimizer.tell)(carry.opt_state, population, fitness, opt_params, grad)
     else:
         opt_state = jax.vmap(optimizer.tell)(carry.opt_state, population, fitness, opt_params)
+    # The optimiser's state keeps its own dtypes (float32) when the simulation runs in float64:
+    # under x64 an update such as ``eta + (10 - d) / 10`` is promoted, which a scan refuses.
+    opt_state = jax.tree_util.tree_map(_keep_dtype, opt_state, carry.opt_state)
+    gains = gains.astype(carry.best_gains.dtype)
     k = jnp.argmin(fitness, axis=1)
     generation_best = jnp.take_along_axis(fitness, k[:, None], axis=1)[:, 0]
     candidate = jnp.take_along_axis(gains, k[:, None, None], axis=1)[:, 0]
@@ -66,6 +70,10 @@ def _generation(optimizer, objective, args, opt_params, carry: Carry, generation
     # inside would be split over devices and its rounding would depend on their number.
     record = (best_fitness, fitness, best_gains)
     return Carry(opt_state, best_gains, best_fitness, carry.key), record
+
+
+def _keep_dtype(new, old):
+    return new if new.dtype == old.dtype else new.astype(old.dtype)
 
 
 def _chunk(carry, first, args, opt_params, optimizer, objective, length):
