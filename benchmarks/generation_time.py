@@ -236,19 +236,22 @@ def scaling(cfg, quick, repeats):
 
 
 _COLD_CODE = (
-    "import json, resource, time, wfjax; wfjax.use_cpu_cores(); u = resource.getrusage(0); "
+    "import json, resource, sys, time, wfjax; wfjax.use_cpu_cores(); "
+    "sys.argv[1:] and wfjax.enable_compilation_cache(sys.argv[1]); u = resource.getrusage(0); "
     "t = time.perf_counter(); r = wfjax.tune(wfjax.TuneConfig()); wall = time.perf_counter() - t; "
     "v = resource.getrusage(0); cpu = v.ru_utime - u.ru_utime + v.ru_stime - u.ru_stime; "
     "print(json.dumps([wall, cpu, r.timing.compile_s, wfjax.__file__]))"
 )
 
 
-def _cold_run(checkout: Path | None = None) -> list:
-    """One default ``tune()`` first thing in a fresh process (of ``checkout``'s wfjax if given)."""
+def _cold_run(checkout: Path | None = None, cache: str | None = None) -> list:
+    """One default ``tune()`` first thing in a fresh process (of ``checkout``'s wfjax if given;
+    with JAX's persistent compilation cache in ``cache`` if given): [wall s, CPU s, compile s,
+    the wfjax imported]."""
     # python -c puts its working directory first on sys.path: run in the checkout to import it.
     folder = Path(__file__).resolve().parent.parent if checkout is None else Path(checkout)
     env = dict(os.environ, WFJAX_COMPILATION_CACHE="off", PYTHONPATH=str(folder))
-    command = [sys.executable, "-c", _COLD_CODE]
+    command = [sys.executable, "-c", _COLD_CODE, *([cache] if cache else [])]
     run = subprocess.run(command, capture_output=True, text=True, check=True, env=env, cwd=folder)
     return json.loads(run.stdout)
 
@@ -295,25 +298,15 @@ def _commit(folder: Path) -> str | None:
 def compilation_cache_check():
     """The default tune (300 generations) in two fresh processes sharing a compilation cache (as
     the command line does by default): compile seconds and ``tune()`` wall seconds of each."""
-    code = (
-        "import time, wfjax, json, sys; wfjax.use_cpu_cores(); wfjax.enable_compilation_cache(sys.argv[1]); "
-        "t = time.perf_counter(); r = wfjax.tune(wfjax.TuneConfig()); "
-        "print(json.dumps([r.timing.compile_s, time.perf_counter() - t]))"
-    )
     with tempfile.TemporaryDirectory() as cache:
-        runs = [
-            json.loads(
-                subprocess.run(
-                    [sys.executable, "-c", code, cache], capture_output=True, text=True, check=True
-                ).stdout
-            )
-            for _ in range(2)
-        ]
+        (cold_wall, _, cold_compile, _), (warm_wall, _, warm_compile, _) = (
+            _cold_run(cache=cache) for _ in range(2)
+        )
     return {
-        "cold_compile_s": runs[0][0],
-        "warm_compile_s": runs[1][0],
-        "cold_tune_wall_s": runs[0][1],
-        "warm_tune_wall_s": runs[1][1],
+        "cold_compile_s": cold_compile,
+        "warm_compile_s": warm_compile,
+        "cold_tune_wall_s": cold_wall,
+        "warm_tune_wall_s": warm_wall,
     }
 
 

@@ -71,7 +71,7 @@ class Objective(NamedTuple):
             return self.fn(gains)
         if self.kind == "nominal":
             params, key = args
-            return _rollouts(gains, params, self.static, key).fitness
+            return sim.rollouts(gains, params, self.static, key).fitness
         stacked, keys = args
         # One scenario at a time (lax.map), not vmapped: each scenario then runs the very
         # program of a nominal call, so its result does not depend on the scenario count or
@@ -79,7 +79,7 @@ class Objective(NamedTuple):
         # rounded differently; a robot that grazes a corner turns a last-bit difference into
         # a different path).
         per_scenario = jax.lax.map(
-            lambda pk: _rollouts(gains, pk[0], self.static, pk[1]).fitness, (stacked, keys)
+            lambda pk: sim.rollouts(gains, pk[0], self.static, pk[1]).fitness, (stacked, keys)
         )
         return robust.aggregate(per_scenario, self.aggregate, self.cvar_alpha)
 
@@ -94,16 +94,14 @@ class Objective(NamedTuple):
         return value, jnp.where(jnp.isfinite(grad), grad, 0.0)
 
 
-def _rollouts(gains, params, static, key):
-    return sim.rollouts(gains, params, static, key)
-
-
 def summaries(gains, params, static, key) -> sim.Summary:
     """Nominal per-candidate Summary of a (N, 3) batch, sharded like ``Objective.fitness``."""
     n = gains.shape[0]
     count = devices.batch_devices(n)
     padded = devices.pad_candidates(gains, devices.padded_size(n, count))
-    out = devices.map_candidates(lambda g, a: _rollouts(g, a[0], static, a[1]), padded, (params, key), count)
+    out = devices.map_candidates(
+        lambda g, a: sim.rollouts(g, a[0], static, a[1]), padded, (params, key), count
+    )
     return jax.tree_util.tree_map(lambda a: a[:n], out)
 
 

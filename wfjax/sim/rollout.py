@@ -270,7 +270,6 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
     error0 = jnp.min(sense(x0, y0, jnp.cos(theta0), jnp.sin(theta0), 0)) - p.setpoint
     zero = jnp.zeros((), dtype)
     cruise = p.speed / p.wheel_radius  # the robot starts driving straight at its speed
-
     carry0 = _Carry(
         x0,
         y0,
