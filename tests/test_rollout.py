@@ -12,6 +12,7 @@ from conftest import GOOD_GAINS
 
 import wfjax
 from wfjax import objective
+from wfjax.sim.rollout import SEQUENTIAL_BYTES, block_size
 
 DEFAULT = wfjax.TuneConfig()
 # In the middle of the 200 x 150 cm room with a 50 cm sensor: every ray misses.
@@ -129,6 +130,57 @@ def test_rollouts_is_vmap_of_rollout_bit_identically(sim):
     got = jax.jit(lambda g: wfjax.sim.rollouts(g, params, static))(gains)
     chex.assert_trees_all_equal(got, want)
     chex.assert_shape(got.fitness, (12,))
+
+
+def test_block_size_keeps_each_carried_value_within_the_sequential_limit():
+    block = block_size
+    assert [block(n, np.float32) for n in (1, 25, 128)] == [1, 25, 128]  # one block, as given
+    assert [block(n, np.float32) for n in (129, 300, 500, 1000)] == [72, 104, 128, 128]
+    assert [block(n, np.float64) for n in (64, 65, 500)] == [64, 40, 64]
+    for n in range(129, 2000, 37):
+        b = block(n, np.float32)
+        assert b % 8 == 0 and b * 4 <= SEQUENTIAL_BYTES
+        assert -(-n // b) == -(-n // 128)  # no more blocks than needed
+
+
+@pytest.mark.parametrize(
+    "sim, noise, tau",
+    [
+        ({}, 0.0, None),
+        ({"integrator": "euler", "substeps": 3, "objective": "itae"}, 0.0, 0.0),
+        ({}, 1.0, None),
+        ({"precision": "float64"}, 0.0, None),
+    ],
+)
+def test_a_batch_in_blocks_gives_the_bits_of_small_batches(sim, noise, tau):
+    # Past block_size the candidates run in blocks, with the ray cast unrolled in a conditional
+    # (without noise): every Summary field must equal that of batches small enough for one block.
+    cfg = dataclasses.replace(with_sim(**sim), sensor=dataclasses.replace(DEFAULT.sensor, noise_std=noise))
+    if tau is not None:
+        cfg = dataclasses.replace(cfg, robot=dataclasses.replace(cfg.robot, motor_tau=tau))
+    dtype = np.float64 if cfg.simulation.precision == "float64" else np.float32
+    n = 200
+    with objective.precision_scope(cfg):
+        params, static = wfjax.sim.sim_params(cfg, dtype)
+        assert block_size(n, dtype) < n
+        gains = np.random.default_rng(5).uniform(0.0, 1.2, (n, 3)).astype(dtype)
+        gains[7] = np.nan  # an invalid candidate in a block
+        key = jax.random.key(4)
+        score = jax.jit(lambda g: wfjax.sim.rollouts(g, params, static, key))
+        whole = score(gains)
+        parts = [score(gains[i : i + 40]) for i in range(0, n, 40)]
+    chex.assert_trees_all_equal(whole, jax.tree_util.tree_map(lambda *a: np.concatenate(a), *parts))
+    chex.assert_shape(whole.fitness, (n,))
+
+
+def test_blocks_keep_the_ray_cast_in_a_conditional():
+    # XLA keeps a conditional's result in memory; were it folded away, the unrolled ray cast
+    # would be recomputed in each of its consumers (measured 3.5x slower): the blocks rely on it.
+    params, static = wfjax.sim.sim_params(DEFAULT)
+    gains = np.zeros((300, 3), np.float32)
+    small = jax.jit(lambda g: wfjax.sim.rollouts(g, params, static)).lower(gains[:100]).compile().as_text()
+    blocked = jax.jit(lambda g: wfjax.sim.rollouts(g, params, static)).lower(gains).compile().as_text()
+    assert " conditional(" not in small and " conditional(" in blocked
 
 
 @pytest.mark.parametrize(

@@ -167,3 +167,37 @@ def test_rays_through_every_vertex_are_never_misses(preset, dtype):
             got = _cast_in(dtype, origin[0], origin[1], phi, walls, 1e9)
             assert np.all(got < 1e9), f"{preset} vertex {vertex} from {origin}: a ray missed"
             np.testing.assert_allclose(got, distance, rtol=1e-4)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("preset", ["rectangle", "l_room", "corridor"])
+def test_unrolled_nearest_hit_equals_the_minimum_of_the_cast_bit_for_bit(preset, dtype):
+    # The rollout's blocks take the shortest range pair by pair (elementwise over a batch),
+    # everything else takes the minimum of cast_ray_directions: a result must not depend on
+    # which. Random poses, plus rays aimed exactly at every vertex (the watertight tolerance's
+    # cases), vmapped as in the rollout.
+    geo = preset_geometry(preset, 20.0)
+    walls = np.asarray(geo.walls, np.float64)
+    rng = np.random.default_rng(7)
+    lo, hi = walls.reshape(-1, 2).min(0) - 10.0, walls.reshape(-1, 2).max(0) + 10.0
+    origins = rng.uniform(lo, hi, (600, 2))
+    headings = rng.uniform(-math.pi, math.pi, 600)
+    angles = np.linspace(-3 * math.pi / 4, 0.0, 7)
+    vertices = np.unique(walls.reshape(-1, 2), axis=0)
+    aimed = vertices[rng.integers(0, len(vertices), 200)] - origins[:200]
+    headings[:200] = np.arctan2(aimed[:, 1], aimed[:, 0]) - angles[rng.integers(0, 7, 200)]
+    with jax.enable_x64(dtype == np.float64):
+        phi = jnp.asarray(headings[:, None] + angles[None, :], dtype)
+        args = (jnp.asarray(walls[:, 0], dtype), jnp.asarray(walls[:, 1] - walls[:, 0], dtype), dtype(80.0))
+
+        def reduced(x, y, dx, dy):
+            return jnp.min(_sensor.cast_ray_directions(x, y, dx, dy, *args))
+
+        def unrolled(x, y, dx, dy):
+            return _sensor.nearest_hit_unrolled(x, y, dx, dy, *args)
+
+        inputs = (*jnp.asarray(origins, dtype).T, jnp.cos(phi), jnp.sin(phi))
+        want = np.asarray(jax.jit(jax.vmap(reduced))(*inputs))
+        got = np.asarray(jax.jit(jax.vmap(unrolled))(*inputs))
+    np.testing.assert_array_equal(got, want)
+    assert np.sum(want[:200] < 80.0) > 50 and np.sum(want[200:] < 80.0) > 200  # hits, not only misses

@@ -231,6 +231,29 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
     return (summary, trace) if record else summary
 
 
+# XLA's CPU runtime runs the kernels of a loop body one after another only when every buffer
+# they touch holds at most this many bytes (or there are at most 8 kernels); otherwise it hands
+# each ready kernel to a thread pool, which cost 3-4 us per step of the rollout's 15 kernels
+# (JAX 0.10.2; the threshold is fixed in XLA, not a flag). ``rollouts`` scores a larger batch
+# in blocks whose carried values fit it.
+SEQUENTIAL_BYTES = 512
+# Blocks unroll the ray cast pair by pair (``sensor.nearest_hit_unrolled``) up to this many
+# ray-wall pairs: its code, and its compile time, grow with the pairs.
+UNROLLED_PAIRS = 64
+
+
+def block_size(n: int, dtype) -> int:
+    """Candidates per block of a batch of ``n`` (``rollouts``): ``n`` itself while one carried
+    value of ``n`` candidates fits ``SEQUENTIAL_BYTES`` (128 in float32, 64 in float64), else
+    the fewest blocks that fit, of equal size rounded up to a multiple of 8 (whole vectors)."""
+    most = SEQUENTIAL_BYTES // jnp.dtype(dtype).itemsize
+    if n <= most:
+        return n
+    blocks = -(-n // most)
+    per_block = -(-n // blocks)
+    return -(-per_block // 8) * 8
+
+
 def rollouts(gains, p: SimParams, static: RolloutStatic, key=None) -> Summary:
     """``vmap(rollout)`` of (N, 3) gains: the Summary of each, (N,) arrays.
 
@@ -238,17 +261,48 @@ def rollouts(gains, p: SimParams, static: RolloutStatic, key=None) -> Summary:
     once as a batched function, where a vmapped scan re-batches its body until it finds
     which carried values depend on the candidate (three passes here), a third of the
     tracing time of the programs that call it. All candidates see the same noise (``key``).
+
+    A batch larger than ``block_size`` runs as equal blocks, one after another (``lax.map``;
+    the last padded with copies of the last candidate), so that XLA runs each step's kernels
+    in sequence; the blocks of a small course compute the ray cast once per step over the
+    candidates (``sensor.nearest_hit_unrolled`` in a ``lax.cond``, whose result XLA keeps in
+    memory instead of recomputing it in each consumer). Results are the same bit for bit
+    whatever the batch (tests/test_rollout.py); gradients too, but where two walls give a ray
+    exactly the same range, which the two forms of the minimum share out differently.
     """
-    init, step, finish = _parts(p, static, key, False)
+    n = gains.shape[0]
+    block = block_size(n, p.dt.dtype)
+    if block >= n:
+        return _rollouts(gains, p, static, key, unrolled=False)
+    blocks = -(-n // block)
+    padded = jnp.concatenate([gains, jnp.broadcast_to(gains[-1:], (blocks * block - n, 3))])
+    unrolled = not static.noisy and p.ray_angles.shape[0] * p.wall_start.shape[0] <= UNROLLED_PAIRS
+    out = jax.lax.map(lambda g: _rollouts(g, p, static, key, unrolled), padded.reshape(blocks, block, 3))
+    return jax.tree_util.tree_map(lambda a: a.reshape(blocks * block)[:n], out)
+
+
+def _rollouts(gains, p: SimParams, static: RolloutStatic, key, unrolled: bool) -> Summary:
+    init, step, finish = _parts(p, static, key, False, unrolled)
     gains, valid, carry0 = jax.vmap(init)(gains)
+    # The gains as three (N,) columns and the step count in the carry: an (N, 3) array or
+    # the scanned (steps,) indices would be buffers past SEQUENTIAL_BYTES in every step.
+    columns = (gains[:, 0], gains[:, 1], gains[:, 2])
     batched_step = jax.vmap(step, in_axes=(0, 0, None))
-    final, _ = jax.lax.scan(lambda c, t: batched_step(gains, c, t), carry0, jnp.arange(static.steps))
+
+    def body(state, _):
+        carry, t = state
+        carry, _ = batched_step(columns, carry, t)
+        return (carry, t + 1), None
+
+    (final, _), _ = jax.lax.scan(body, (carry0, jnp.zeros((), jnp.int32)), None, length=static.steps)
     return jax.vmap(finish)(valid, final)
 
 
-def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
+def _parts(p: SimParams, static: RolloutStatic, key, record: bool, unrolled: bool = False):
     """The rollout as ``init(gains) -> (gains, valid, carry)``, ``step(gains, carry, t) ->
-    (carry, Trace or None)`` and ``finish(valid, carry) -> Summary``, each of one robot."""
+    (carry, Trace or None)`` and ``finish(valid, carry) -> Summary``, each of one robot.
+    ``unrolled``: the step's shortest range by ``sensor.nearest_hit_unrolled`` in a
+    conditional (no noise, no trace)."""
     dtype = p.dt.dtype
     c_worst = worst_step_cost(p, static)
     crash_cost = p.crash_weight * c_worst
@@ -265,6 +319,11 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
             noise = jax.random.normal(jax.random.fold_in(key, t), ranges.shape, dtype)
             ranges = jnp.clip(ranges + p.noise_std * noise, 0.0, p.max_range)
         return ranges
+
+    def nearest_hit(x, y, cos_heading, sin_heading):
+        dir_x = cos_heading * ray_cos - sin_heading * ray_sin
+        dir_y = sin_heading * ray_cos + cos_heading * ray_sin
+        return _sensor.nearest_hit_unrolled(x, y, dir_x, dir_y, p.wall_start, p.wall_vec, p.max_range)
 
     dist0, along0 = _sensor.wall_distances_squared(x0, y0, p.wall_start, p.wall_vec, p.wall_inv_len2)
     error0 = jnp.min(sense(x0, y0, jnp.cos(theta0), jnp.sin(theta0), 0)) - p.setpoint
@@ -312,8 +371,23 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
             cos_heading, sin_heading = carry.heading_cs
         else:
             cos_heading, sin_heading = jnp.cos(carry.theta), jnp.sin(carry.theta)
-        ranges = sense(carry.x, carry.y, cos_heading, sin_heading, t)
-        error = jnp.min(ranges) - p.setpoint
+        if unrolled:
+            ranges = None
+            error = (
+                jax.lax.cond(
+                    t >= 0,  # always: a conditional's result is kept in memory, not recomputed
+                    nearest_hit,
+                    lambda *_: p.max_range,
+                    carry.x,
+                    carry.y,
+                    cos_heading,
+                    sin_heading,
+                )
+                - p.setpoint
+            )
+        else:
+            ranges = sense(carry.x, carry.y, cos_heading, sin_heading, t)
+            error = jnp.min(ranges) - p.setpoint
         pid, u = _controller.pid_step(
             carry.pid, error, gains, p.dt, p.integral_limit, p.output_limit, p.derivative_filter
         )

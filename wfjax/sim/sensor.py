@@ -38,10 +38,20 @@ def cast_rays(x, y, theta, ray_angles, wall_start, wall_vec, max_range):
 
 def cast_ray_directions(x, y, dir_x, dir_y, wall_start, wall_vec, max_range):
     """``cast_rays`` for rays given by unit direction vectors (num_rays,) in world axes."""
-    dx, dy = dir_x[:, None], dir_y[:, None]
-    sx, sy = wall_vec[None, :, 0], wall_vec[None, :, 1]
-    wx = wall_start[None, :, 0] - x
-    wy = wall_start[None, :, 1] - y
+    hits = _hit_distance(
+        wall_start[None, :, 0] - x,
+        wall_start[None, :, 1] - y,
+        dir_x[:, None],
+        dir_y[:, None],
+        wall_vec[None, :, 0],
+        wall_vec[None, :, 1],
+    )
+    return jnp.minimum(jnp.min(hits, axis=-1), max_range)
+
+
+def _hit_distance(wx, wy, dx, dy, sx, sy):
+    """Distance along rays (dx, dy) to walls (s, from w = wall start minus ray origin), inf
+    where a ray misses a wall; arrays broadcast together."""
     denom = cross2(dx, dy, sx, sy)
     parallel = jnp.abs(denom) < _PARALLEL_EPS
     inverse = 1.0 / jnp.where(parallel, 1.0, denom)
@@ -52,8 +62,33 @@ def cast_ray_directions(x, y, dir_x, dir_y, wall_start, wall_vec, max_range):
     # per metre of wall in float32, 1.4e-12 cm in float64).
     tolerance = 64 * jnp.finfo(u.dtype).eps
     hit = (~parallel) & (t >= 0.0) & (u >= -tolerance) & (u <= 1.0 + tolerance)
-    ranges = jnp.min(jnp.where(hit, t, jnp.inf), axis=-1)
-    return jnp.minimum(ranges, max_range)
+    return jnp.where(hit, t, jnp.inf)
+
+
+def nearest_hit_unrolled(x, y, dir_x, dir_y, wall_start, wall_vec, max_range):
+    """``min(cast_ray_directions(...))``, the shortest range over all rays, written one ray-wall
+    pair at a time (Python loops over the static numbers of rays and walls).
+
+    The same operations on the same numbers, so the same result bit for bit; under ``vmap``
+    every operation is elementwise over the batch, which XLA's CPU backend vectorises over
+    candidates (it vectorises the reduction of ``cast_ray_directions`` over rays). Its size
+    grows with rays x walls: meant for small courses.
+
+    Args:
+        x, y: () position, cm. dir_x, dir_y: (num_rays,) unit ray directions.
+        wall_start, wall_vec: (num_walls, 2) segments, cm. max_range: () cm.
+
+    Returns:
+        () range in [0, max_range], cm.
+    """
+    best = max_range
+    for r in range(dir_x.shape[0]):
+        for w in range(wall_start.shape[0]):
+            hit = _hit_distance(
+                wall_start[w, 0] - x, wall_start[w, 1] - y, dir_x[r], dir_y[r], wall_vec[w, 0], wall_vec[w, 1]
+            )
+            best = jnp.minimum(best, hit)
+    return best
 
 
 def wall_distances_squared(x, y, wall_start, wall_vec, wall_inv_len2):
