@@ -166,9 +166,9 @@ def check_memory(executable, colonies: int) -> None:
 
 # The rollout's cost per candidate-step on one device, ns: a fixed part (plant, controller,
 # bookkeeping) and one per ray-wall pair, measured on this project's 2-core Xeon (default model,
-# float32: 16.9 ms per generation of 1000 candidates x 800 steps on 2 devices); plus a fixed
-# cost per generation (ask, tell, dispatch) of about 0.7 ms.
-STEP_NS, PAIR_NS, GENERATION_S = 8.0, 0.8, 0.7e-3
+# float32: 13.3 ms per generation of 1000 candidates x 800 steps on 2 devices, in blocks of 128);
+# plus a fixed cost per generation (ask, tell, dispatch) of about 0.7 ms.
+STEP_NS, PAIR_NS, GENERATION_S = 6.5, 0.65, 0.7e-3
 
 
 def estimated_run_seconds(cfg, colonies: int = 1) -> float:
