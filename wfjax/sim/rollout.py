@@ -310,10 +310,12 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool, unrolled: boo
 
     ray_cos, ray_sin = jnp.cos(p.ray_angles), jnp.sin(p.ray_angles)
 
+    def ray_directions(cos_heading, sin_heading):
+        # The mount directions rotated by the heading: no trig per ray.
+        return cos_heading * ray_cos - sin_heading * ray_sin, sin_heading * ray_cos + cos_heading * ray_sin
+
     def sense(x, y, cos_heading, sin_heading, t):
-        # Rotate the mount directions by the heading: two trig calls per step, not 2 per ray.
-        dir_x = cos_heading * ray_cos - sin_heading * ray_sin
-        dir_y = sin_heading * ray_cos + cos_heading * ray_sin
+        dir_x, dir_y = ray_directions(cos_heading, sin_heading)
         ranges = _sensor.cast_ray_directions(x, y, dir_x, dir_y, p.wall_start, p.wall_vec, p.max_range)
         if static.noisy:
             noise = jax.random.normal(jax.random.fold_in(key, t), ranges.shape, dtype)
@@ -321,8 +323,7 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool, unrolled: boo
         return ranges
 
     def nearest_hit(x, y, cos_heading, sin_heading):
-        dir_x = cos_heading * ray_cos - sin_heading * ray_sin
-        dir_y = sin_heading * ray_cos + cos_heading * ray_sin
+        dir_x, dir_y = ray_directions(cos_heading, sin_heading)
         return _sensor.nearest_hit_unrolled(x, y, dir_x, dir_y, p.wall_start, p.wall_vec, p.max_range)
 
     dist0, along0 = _sensor.wall_distances_squared(x0, y0, p.wall_start, p.wall_vec, p.wall_inv_len2)
