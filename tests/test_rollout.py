@@ -183,6 +183,17 @@ def test_blocks_keep_the_ray_cast_in_a_conditional():
     assert " conditional(" not in small and " conditional(" in blocked
 
 
+def test_blocks_are_for_the_cpu_only(monkeypatch):
+    # A GPU runs a batch whole (blocks one after another would serialise it).
+    params, static = wfjax.sim.sim_params(DEFAULT)
+    gains = np.random.default_rng(3).uniform(0.0, 1.0, (300, 3)).astype(np.float32)
+    want = jax.jit(lambda g: wfjax.sim.rollouts(g, params, static))(gains)
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    whole = jax.jit(lambda g: wfjax.sim.rollouts(g, params, static)).lower(gains).compile()
+    assert " conditional(" not in whole.as_text() and " while(" in whole.as_text()
+    chex.assert_trees_all_equal(whole(gains), want)
+
+
 @pytest.mark.parametrize(
     "sim, n",
     [

@@ -262,7 +262,7 @@ def rollouts(gains, p: SimParams, static: RolloutStatic, key=None) -> Summary:
     which carried values depend on the candidate (three passes here), a third of the
     tracing time of the programs that call it. All candidates see the same noise (``key``).
 
-    A batch larger than ``block_size`` runs as equal blocks, one after another (``lax.map``;
+    On a CPU, a batch larger than ``block_size`` runs as equal blocks, one after another (``lax.map``;
     the last padded with copies of the last candidate), so that XLA runs each step's kernels
     in sequence; the blocks of a small course compute the ray cast once per step over the
     candidates (``sensor.nearest_hit_unrolled`` in a ``lax.cond``, whose result XLA keeps in
@@ -271,7 +271,8 @@ def rollouts(gains, p: SimParams, static: RolloutStatic, key=None) -> Summary:
     exactly the same range, which the two forms of the minimum share out differently.
     """
     n = gains.shape[0]
-    block = block_size(n, p.dt.dtype)
+    # The blocks serve XLA's CPU runtime; a GPU wants the whole batch at once.
+    block = block_size(n, p.dt.dtype) if jax.default_backend() == "cpu" else n
     if block >= n:
         return _rollouts(gains, p, static, key, unrolled=False)
     blocks = -(-n // block)
