@@ -133,12 +133,11 @@ def test_rollouts_is_vmap_of_rollout_bit_identically(sim):
 
 
 def test_block_size_keeps_each_carried_value_within_the_sequential_limit():
-    block = block_size
-    assert [block(n, np.float32) for n in (1, 25, 128)] == [1, 25, 128]  # one block, as given
-    assert [block(n, np.float32) for n in (129, 300, 500, 1000)] == [72, 104, 128, 128]
-    assert [block(n, np.float64) for n in (64, 65, 500)] == [64, 40, 64]
+    assert [block_size(n, np.float32) for n in (1, 25, 128)] == [1, 25, 128]  # one block, as given
+    assert [block_size(n, np.float32) for n in (129, 300, 500, 1000)] == [72, 104, 128, 128]
+    assert [block_size(n, np.float64) for n in (64, 65, 500)] == [64, 40, 64]
     for n in range(129, 2000, 37):
-        b = block(n, np.float32)
+        b = block_size(n, np.float32)
         assert b % 8 == 0 and b * 4 <= SEQUENTIAL_BYTES
         assert -(-n // b) == -(-n // 128)  # no more blocks than needed
 
