@@ -109,16 +109,38 @@ def test_importing_wfjax_after_jax_started_warns_about_the_flags():
 
 
 def test_cpu_flags_join_the_users_xla_flags_without_overriding_them():
-    from wfjax.devices import SMALL_LOOP_BYTES, SMALL_LOOP_OPTION, _with_cpu_flags
+    from wfjax.devices import SMALL_LOOP_BYTES, SMALL_LOOP_OPTION, WIDE_VECTORS, _with_cpu_flags
 
     ours = f"--xla_backend_extra_options={SMALL_LOOP_OPTION}={SMALL_LOOP_BYTES}"
-    assert _with_cpu_flags("").split() == ["--xla_cpu_experimental_ynn_fusion_type=", ours]
+    assert _with_cpu_flags("", wide=False).split() == ["--xla_cpu_experimental_ynn_fusion_type=", ours]
+    wide = _with_cpu_flags("", wide=True).split()
+    assert wide[:2] == ["--xla_cpu_experimental_ynn_fusion_type=", WIDE_VECTORS]
+    # a vector width the user chose wins
+    assert _with_cpu_flags("--xla_cpu_prefer_vector_width=256", wide=True).count("vector_width") == 1
     # the user's own extra options keep theirs and gain ours; their own threshold wins
     joined = _with_cpu_flags("--xla_backend_extra_options=a,b=2").split()
     assert joined[0] == f"--xla_backend_extra_options=a,b=2,{SMALL_LOOP_OPTION}={SMALL_LOOP_BYTES}"
     theirs = f"--xla_backend_extra_options={SMALL_LOOP_OPTION}=1024 --xla_cpu_experimental_ynn_fusion_type=x"
-    assert _with_cpu_flags(theirs) == theirs
+    assert _with_cpu_flags(theirs, wide=False) == theirs
     assert _with_cpu_flags(_with_cpu_flags("--foo=1")) == _with_cpu_flags("--foo=1")  # idempotent
+
+
+def test_wide_vectors_give_the_same_bits():
+    # devices.WIDE_VECTORS (512-bit vectors where the CPU has AVX-512) must not change a result:
+    # one batch of one block (the reduction form of the ray cast) and one in blocks (unrolled).
+    code = (
+        "import numpy as np, wfjax; g = np.random.default_rng(3).uniform(0, 1.2, (300, 3)); "
+        "c = wfjax.TuneConfig(); "
+        "print(*(np.asarray(wfjax.evaluate(b, c)).tobytes().hex() for b in (g[:40], g)))"
+    )
+    out = []
+    for width in (256, 512):
+        flags = f"--xla_cpu_prefer_vector_width={width}"
+        env = {**__import__("os").environ, "XLA_FLAGS": flags}
+        run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+        assert run.returncode == 0, run.stderr
+        out.append(run.stdout.split())
+    assert out[0] == out[1] and len(out[0]) == 2
 
 
 def test_threefry_is_unrolled_on_the_cpu_with_the_same_bits():

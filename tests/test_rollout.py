@@ -219,6 +219,44 @@ def test_blocks_keep_the_ray_cast_in_a_conditional_and_each_loop_is_one_function
         assert program.count('xla_cpu_small_call="true"') >= loops  # threefry adds its own
 
 
+@pytest.mark.parametrize(
+    "sim, n",
+    [
+        ({}, 1),
+        ({}, 50),
+        ({"precision": "float64"}, 25),
+        ({"integrator": "euler", "substeps": 3, "objective": "itae"}, 9),
+    ],
+)
+def test_a_long_runs_unrolled_cast_gives_the_bits_of_the_reduction(sim, n):
+    # A long run compiles the ray cast unrolled in a batch of one block too
+    # (RolloutStatic.unrolled_cast, objective.is_long_run): every field must stay as it is.
+    cfg = with_sim(**sim)
+    dtype = np.float64 if cfg.simulation.precision == "float64" else np.float32
+    with objective.precision_scope(cfg):
+        params, static = wfjax.sim.sim_params(cfg, dtype)
+        gains = np.random.default_rng(n).uniform(0.0, 1.2, (n, 3)).astype(dtype)
+        if n > 1:
+            gains[n // 2] = np.nan
+        runs = {}
+        for unrolled in (False, True):
+            s = static._replace(unrolled_cast=unrolled)
+            compiled = jax.jit(lambda g, p, s=s: wfjax.sim.rollouts(g, p, s)).lower(gains, params).compile()
+            assert (" conditional(" in compiled.as_text()) == unrolled  # the switch takes effect
+            runs[unrolled] = compiled(gains, params)
+    chex.assert_trees_all_equal(runs[True], runs[False])
+
+
+def test_only_long_runs_unroll_the_cast():
+    assert not objective.is_long_run(DEFAULT)  # the default 300 generations of 50
+    assert objective.is_long_run(dataclasses.replace(DEFAULT, generations=5000))
+    assert objective.is_long_run(DEFAULT, colonies=17) and not objective.is_long_run(DEFAULT, colonies=16)
+    robust = dataclasses.replace(DEFAULT, robust=dataclasses.replace(DEFAULT.robust, samples=20))
+    assert objective.is_long_run(robust)
+    obj, _ = objective.from_config(DEFAULT, long_run=True)
+    assert obj.static.unrolled_cast and not objective.from_config(DEFAULT)[0].static.unrolled_cast
+
+
 def test_blocks_are_for_the_cpu_only(monkeypatch):
     # A GPU runs a batch whole (blocks one after another would serialise it).
     params, static = wfjax.sim.sim_params(DEFAULT)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import wfjax
+from wfjax import objective
 
 SHORT = wfjax.TuneConfig(generations=20, chunk=10)
 
@@ -52,6 +53,17 @@ def test_tune_in_float64_keeps_the_optimiser_in_float32_and_scores_like_evaluate
     assert result.fitness == float(wfjax.evaluate(result.gains, cfg)[0])
     assert result.history.best_gains.dtype == np.float32
     assert np.all(np.diff(result.history.best_fitness) <= 0)
+
+
+def test_a_long_run_gives_what_a_short_one_does(monkeypatch):
+    # A long run's optimiser calls are compiled with the ray cast unrolled
+    # (objective.LONG_RUN_STEPS): the same run must give the same result, history included.
+    want = wfjax.tune(SHORT)
+    monkeypatch.setattr(objective, "LONG_RUN_STEPS", 0)
+    got = wfjax.tune(SHORT)
+    assert (got.gains, got.fitness) == (want.gains, want.fitness)
+    np.testing.assert_array_equal(got.history.best_fitness, want.history.best_fitness)
+    np.testing.assert_array_equal(got.history.mean_fitness, want.history.mean_fitness)
 
 
 def test_second_tune_does_not_recompile():

@@ -336,7 +336,8 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
         # its result (or its exception) is collected below.
         warm_up = pool.submit(_final_scores, shapes, cfg)
         with objective.precision_scope(cfg):
-            obj, args = objective.from_config(cfg, batch=len(configs) * cfg.population)
+            long_run = objective.is_long_run(cfg, len(configs))
+            obj, args = objective.from_config(cfg, batch=len(configs) * cfg.population, long_run=long_run)
             carry, histories, timing = driver.run(configs, obj, args, progress)
         warm_up.result()
     best_gains = np.asarray(carry.best_gains)

@@ -25,6 +25,12 @@ AXIS = "candidates"
 # candidates, and it made a colony's result depend on how many colonies share the call (its
 # reductions round differently by batch size). wfjax turns it off when it is imported.
 CPU_FLAGS = ("--xla_cpu_experimental_ynn_fusion_type=",)
+# LLVM prefers 256-bit vectors on AVX-512 CPUs (their 512-bit units may clock lower). With each
+# rollout loop compiled as one function (below), 512-bit vectors (16 float32 candidates) made
+# a generation at 1000 candidates 0.7-0.85x as long (ACA, GA and ACOR, fresh processes
+# alternating) and left 50 candidates as they were; the same bits (every pinned result
+# passes unchanged). Added only where the CPU has AVX-512 (``host_has_avx512``).
+WIDE_VECTORS = "--xla_cpu_prefer_vector_width=512"
 # XLA's CPU runtime runs a loop body as one kernel call per fused operation, about 25-30 ns
 # each: the rollout's step is some 30 of them, more than its arithmetic at 50 candidates. A
 # while loop that XLA's SmallWhileLoopHoistingPass takes is compiled as a single function
@@ -38,10 +44,24 @@ SMALL_LOOP_BYTES = 1 << 30
 EXTRA_OPTIONS = "--xla_backend_extra_options"
 
 
-def _with_cpu_flags(flags: str) -> str:
+def host_has_avx512() -> bool:
+    """Whether this machine's CPU has AVX-512 (Linux's /proc/cpuinfo; False where unknown)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return "avx512f" in line.split()
+    except OSError:
+        pass
+    return False
+
+
+def _with_cpu_flags(flags: str, wide: bool | None = None) -> str:
     """``flags`` (an ``XLA_FLAGS`` value) with wfjax's CPU flags added where the user has not
-    set them; the small-loop option joins any backend extra options the user gave."""
-    for flag in CPU_FLAGS:
+    set them; the small-loop option joins any backend extra options the user gave.
+    ``wide``: add ``WIDE_VECTORS`` (default: ``host_has_avx512()``)."""
+    wide = host_has_avx512() if wide is None else wide
+    for flag in CPU_FLAGS + ((WIDE_VECTORS,) if wide else ()):
         if flag.split("=")[0] not in flags:
             flags = f"{flags} {flag}".strip()
     option = f"{SMALL_LOOP_OPTION}={SMALL_LOOP_BYTES}"

@@ -76,6 +76,9 @@ class RolloutStatic(NamedTuple):
     # exact with lag, and no sub-step can turn more than robot.SMALL_TURN: the heading's cosine
     # and sine are carried and rotated by each sub-step's turn (no trig per step)
     small_turns: bool = False
+    # the ray cast unrolled in a batch of one block too (``sim.rollouts``): faster per step,
+    # about 1 s more compile; the optimisers' calls of a long run (``objective.is_long_run``)
+    unrolled_cast: bool = False
 
 
 def sim_params(cfg, dtype=jnp.float32) -> tuple[SimParams, RolloutStatic]:

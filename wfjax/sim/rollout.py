@@ -275,7 +275,8 @@ def rollouts(gains, p: SimParams, static: RolloutStatic, key=None) -> Summary:
     equal blocks, one after another (``lax.map``; see ``SEQUENTIAL_BYTES``); the blocks of a
     small course compute the ray cast once per step over the
     candidates (``sensor.nearest_hit_unrolled`` in a ``lax.cond``, whose result XLA keeps in
-    memory instead of recomputing it in each consumer). XLA compiles each rollout loop as one
+    memory instead of recomputing it in each consumer); so does a batch of one block with
+    ``static.unrolled_cast`` (a long run's optimiser calls). XLA compiles each rollout loop as one
     function (``wfjax.devices.SMALL_LOOP_BYTES``). Results are the same bit for bit whatever
     the batch (tests/test_rollout.py); gradients too, but where two walls give a ray exactly
     the same range, which the two forms of the minimum share out differently.
@@ -287,10 +288,10 @@ def rollouts(gains, p: SimParams, static: RolloutStatic, key=None) -> Summary:
     block = block_size(n, p.dt.dtype)
     blocks = -(-n // block)
     padded = jnp.concatenate([gains, jnp.broadcast_to(gains[-1:], (blocks * block - n, 3))])
+    unrolled = not static.noisy and p.ray_angles.shape[0] * p.wall_start.shape[0] <= UNROLLED_PAIRS
     if blocks == 1:
-        out = _rollouts(padded, p, static, key, unrolled=False)
+        out = _rollouts(padded, p, static, key, unrolled=unrolled and static.unrolled_cast)
     else:
-        unrolled = not static.noisy and p.ray_angles.shape[0] * p.wall_start.shape[0] <= UNROLLED_PAIRS
         out = jax.lax.map(lambda g: _rollouts(g, p, static, key, unrolled), padded.reshape(blocks, block, 3))
     return jax.tree_util.tree_map(lambda a: a.reshape(blocks * block)[:n], out)
 
