@@ -255,6 +255,9 @@ def test_only_long_runs_unroll_the_cast():
     assert objective.is_long_run(robust)
     obj, _ = objective.from_config(DEFAULT, long_run=True)
     assert obj.static.unrolled_cast and not objective.from_config(DEFAULT)[0].static.unrolled_cast
+    # gradients at an exact tie of two walls differ between the two forms: not for adam
+    assert not wfjax.api._uses_gradient(DEFAULT)
+    assert wfjax.api._uses_gradient(dataclasses.replace(DEFAULT, optimizer="aca+adam"))
 
 
 def test_blocks_are_for_the_cpu_only(monkeypatch):

@@ -336,7 +336,9 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
         # its result (or its exception) is collected below.
         warm_up = pool.submit(_final_scores, shapes, cfg)
         with objective.precision_scope(cfg):
-            long_run = objective.is_long_run(cfg, len(configs))
+            # Not with gradients: at an exact tie between two walls the two forms of the
+            # cast's minimum share its derivative out differently (sim.rollouts).
+            long_run = objective.is_long_run(cfg, len(configs)) and not _uses_gradient(cfg)
             obj, args = objective.from_config(cfg, batch=len(configs) * cfg.population, long_run=long_run)
             carry, histories, timing = driver.run(configs, obj, args, progress)
         warm_up.result()
@@ -354,6 +356,15 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
             TuneResult(gains, summary["fitness"], histories[s], timing, config, summary, versions(), checks)
         )
     return results
+
+
+def _uses_gradient(cfg: TuneConfig) -> bool:
+    """Whether any stage of ``cfg.optimizer`` needs the fitness gradient."""
+    names = optimizers.stages(cfg.optimizer)
+    return any(
+        optimizers.make(driver.stage_configs([cfg], name, first=index == 0)[0]).uses_gradient
+        for index, name in enumerate(names)
+    )
 
 
 def _final_scores(gains, cfg):

@@ -162,8 +162,9 @@ class _SimView(NamedTuple):
 # faster (a generation of the default 50 candidates about 0.6x as long, its rollouts) but
 # compiles about 1 s longer: it pays from about 5000 generations of 50 candidates, 2e8
 # candidate-steps, on this project's 2-core machine. The two forms give the same bits, so a
-# result does not depend on which one ran (tests/test_rollout.py). Larger batches, in blocks,
-# always unroll it.
+# result does not depend on which one ran (tests/test_rollout.py); ``tune`` leaves it off for
+# optimisers that use the gradient, which the two forms share out differently at exact ties.
+# Larger batches, in blocks, always unroll it.
 LONG_RUN_STEPS = 200_000_000
 
 
