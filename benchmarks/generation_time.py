@@ -60,9 +60,6 @@ from wfjax import objective  # noqa: E402
 # dual-core Intel Core i5 with 8 GB 2133 MHz LPDDR3.
 PAPER_ACA_MS = 5375.713
 PAPER_GA_MS = 60441.706
-# Generations of the long run timed beside the default one: the fewest of 50 candidates that
-# make a long run (objective.LONG_RUN_STEPS), rounded up.
-LONG_RUN_GENERATIONS = 5000
 
 
 def median_ms(fn, repeats, warmup=1):
@@ -366,15 +363,6 @@ def main(argv=None):
 
     # 2. Steady state per generation.
     out["aca_ms_per_generation"], _ = wfjax_generation_ms(cfg, repeats)
-    # A long run (objective.LONG_RUN_STEPS) compiles the ray cast unrolled: its own compile and
-    # steady state, on a real run of that length.
-    out["aca_long_run_generations"] = LONG_RUN_GENERATIONS
-    long_cfg = dataclasses.replace(cfg, generations=LONG_RUN_GENERATIONS)
-    assert objective.is_long_run(long_cfg) and not objective.is_long_run(cfg)
-    out["aca_long_run_ms_per_generation"], long_result = wfjax_generation_ms(
-        long_cfg, LONG_RUN_GENERATIONS // cfg.chunk - 1
-    )
-    out["aca_long_run_compile_s"] = long_result.timing.compile_s
     ga_cfg = dataclasses.replace(cfg, optimizer="ga")
     out["ga_compile_s"] = wfjax.tune(dataclasses.replace(ga_cfg, generations=1)).timing.compile_s
     out["ga_ms_per_generation"], _ = wfjax_generation_ms(ga_cfg, repeats)
@@ -422,9 +410,6 @@ def main(argv=None):
     out.update(reference_check(peer_cfg, args.quick))
 
     out["ratio_to_strongest_peer_50"] = out["aca_ms_per_generation"] / out["strongest_peer_ms_per_generation"]
-    out["ratio_to_strongest_peer_50_long_run"] = (
-        out["aca_long_run_ms_per_generation"] / out["strongest_peer_ms_per_generation"]
-    )
     out["ratio_to_strongest_peer_1000"] = (
         out["aca_ms_per_generation_1000"] / out["strongest_peer_ms_per_generation_1000"]
     )
@@ -446,10 +431,6 @@ def markdown(o) -> str:
     for label, key in (
         ("wfjax ACA (ask + evaluate + tell), default model", "aca_ms_per_generation"),
         (
-            f"wfjax ACA, a long run ({o['aca_long_run_generations']} generations: the ray cast unrolled)",
-            "aca_long_run_ms_per_generation",
-        ),
-        (
             "numba SIMD (candidates on the vector axis), default model: the strongest peer",
             "strongest_peer_ms_per_generation",
         ),
@@ -468,9 +449,7 @@ def markdown(o) -> str:
         "",
         f"At 1000 candidates x 800 steps: wfjax ACA {o['aca_ms_per_generation_1000']:.1f} ms, "
         f"numba SIMD {o['strongest_peer_ms_per_generation_1000']:.1f} ms "
-        f"({o['ratio_to_strongest_peer_1000']:.2f}x; at 50: {o['ratio_to_strongest_peer_50']:.2f}x, "
-        f"{o['ratio_to_strongest_peer_50_long_run']:.2f}x in a long run, whose compile is "
-        f"{o['aca_long_run_compile_s']:.2f} s). "
+        f"({o['ratio_to_strongest_peer_1000']:.2f}x; at 50: {o['ratio_to_strongest_peer_50']:.2f}x). "
         "SIMD peer against wfjax in float64 on 64 random gain sets: "
         f"median {o['simd_float64_median_rel_diff']:.1e}, max {o['simd_float64_max_rel_diff']:.1e}; "
         f"CPU features: {o['numba_cpu_features']}.",

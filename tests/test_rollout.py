@@ -228,9 +228,9 @@ def test_blocks_keep_the_ray_cast_in_a_conditional_and_each_loop_is_one_function
         ({"integrator": "euler", "substeps": 3, "objective": "itae"}, 9),
     ],
 )
-def test_a_long_runs_unrolled_cast_gives_the_bits_of_the_reduction(sim, n):
-    # A long run compiles the ray cast unrolled in a batch of one block too
-    # (RolloutStatic.unrolled_cast, objective.is_long_run): every field must stay as it is.
+def test_the_optimisers_unrolled_cast_gives_the_bits_of_the_reduction(sim, n):
+    # The optimisers' calls compile the ray cast unrolled in a batch of one block too
+    # (RolloutStatic.unrolled_cast), evaluate keeps the reduction: every field must agree.
     cfg = with_sim(**sim)
     dtype = np.float64 if cfg.simulation.precision == "float64" else np.float32
     with objective.precision_scope(cfg):
@@ -247,14 +247,11 @@ def test_a_long_runs_unrolled_cast_gives_the_bits_of_the_reduction(sim, n):
     chex.assert_trees_all_equal(runs[True], runs[False])
 
 
-def test_only_long_runs_unroll_the_cast():
-    assert not objective.is_long_run(DEFAULT)  # the default 300 generations of 50
-    assert objective.is_long_run(dataclasses.replace(DEFAULT, generations=5000))
-    assert objective.is_long_run(DEFAULT, colonies=17) and not objective.is_long_run(DEFAULT, colonies=16)
-    robust = dataclasses.replace(DEFAULT, robust=dataclasses.replace(DEFAULT.robust, samples=20))
-    assert objective.is_long_run(robust)
-    obj, _ = objective.from_config(DEFAULT, long_run=True)
+def test_tune_unrolls_the_cast_unless_its_optimiser_uses_the_gradient():
+    obj, _ = objective.from_config(DEFAULT, unrolled_cast=True)
     assert obj.static.unrolled_cast and not objective.from_config(DEFAULT)[0].static.unrolled_cast
+    robust = dataclasses.replace(DEFAULT, robust=dataclasses.replace(DEFAULT.robust, samples=2))
+    assert objective.from_config(robust, unrolled_cast=True)[0].static.unrolled_cast
     # gradients at an exact tie of two walls differ between the two forms: not for adam
     assert not wfjax.api._uses_gradient(DEFAULT)
     assert wfjax.api._uses_gradient(dataclasses.replace(DEFAULT, optimizer="aca+adam"))

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 import wfjax
-from wfjax import objective
 
 SHORT = wfjax.TuneConfig(generations=20, chunk=10)
 
@@ -55,12 +54,13 @@ def test_tune_in_float64_keeps_the_optimiser_in_float32_and_scores_like_evaluate
     assert np.all(np.diff(result.history.best_fitness) <= 0)
 
 
-def test_a_long_run_gives_what_a_short_one_does(monkeypatch):
-    # A long run's optimiser calls are compiled with the ray cast unrolled
-    # (objective.LONG_RUN_STEPS): the same run must give the same result, history included.
-    want = wfjax.tune(SHORT)
-    monkeypatch.setattr(objective, "LONG_RUN_STEPS", 0)
+def test_the_unrolled_cast_gives_the_run_of_the_reduction(monkeypatch):
+    # tune's optimiser calls are compiled with the ray cast unrolled (objective.nominal's
+    # unrolled_cast), as they are not for a gradient optimiser: forced off, the same run must
+    # give the same result, history included.
     got = wfjax.tune(SHORT)
+    monkeypatch.setattr(wfjax.api, "_uses_gradient", lambda cfg: True)
+    want = wfjax.tune(SHORT)
     assert (got.gains, got.fitness) == (want.gains, want.fitness)
     np.testing.assert_array_equal(got.history.best_fitness, want.history.best_fitness)
     np.testing.assert_array_equal(got.history.mean_fitness, want.history.mean_fitness)

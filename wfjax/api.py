@@ -336,10 +336,12 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
         # its result (or its exception) is collected below.
         warm_up = pool.submit(_final_scores, shapes, cfg)
         with objective.precision_scope(cfg):
-            # Not with gradients: at an exact tie between two walls the two forms of the
-            # cast's minimum share its derivative out differently (sim.rollouts).
-            long_run = objective.is_long_run(cfg, len(configs)) and not _uses_gradient(cfg)
-            obj, args = objective.from_config(cfg, batch=len(configs) * cfg.population, long_run=long_run)
+            # The unrolled ray cast (objective.nominal), but not with gradients: at an exact tie
+            # of two walls the two forms of the cast's minimum share its derivative out differently.
+            unrolled = not _uses_gradient(cfg)
+            obj, args = objective.from_config(
+                cfg, batch=len(configs) * cfg.population, unrolled_cast=unrolled
+            )
             carry, histories, timing = driver.run(configs, obj, args, progress)
         warm_up.result()
     best_gains = np.asarray(carry.best_gains)

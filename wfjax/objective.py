@@ -156,32 +156,21 @@ class _SimView(NamedTuple):
     simulation: object
 
 
-# A run of at least this many candidate-steps (colonies x population x generations x steps x
-# scenarios) has its optimiser's calls compiled with the ray cast unrolled in every batch
-# (``RolloutStatic.unrolled_cast``), which in a batch of one block per device runs each step
-# faster (a generation of the default 50 candidates about 0.6x as long, its rollouts) but
-# compiles about 1 s longer: it pays from about 5000 generations of 50 candidates, 2e8
-# candidate-steps, on this project's 2-core machine. The two forms give the same bits, so a
-# result does not depend on which one ran (tests/test_rollout.py); ``tune`` leaves it off for
-# optimisers that use the gradient, which the two forms share out differently at exact ties.
-# Larger batches, in blocks, always unroll it.
-LONG_RUN_STEPS = 200_000_000
-
-
-def is_long_run(cfg, colonies: int = 1) -> bool:
-    """Whether a run of ``colonies`` colonies of ``cfg`` has at least ``LONG_RUN_STEPS``
-    candidate-steps."""
-    scenarios = max(1, cfg.robust.samples)
-    work = colonies * cfg.population * cfg.generations * cfg.simulation.steps * scenarios
-    return work >= LONG_RUN_STEPS
-
-
-def nominal(cfg, key=None, batch: int | None = None, long_run: bool = False) -> tuple[Objective, tuple]:
+def nominal(cfg, key=None, batch: int | None = None, unrolled_cast: bool = False) -> tuple[Objective, tuple]:
     """The nominal course's Objective and args ``(SimParams, key)``; call inside
     ``precision_scope(cfg)``. ``key`` defaults to ``jax.random.key(cfg.sensor.noise_seed)``.
     ``batch``: the number of candidates per call, which sets the devices used
-    (``wfjax.devices.batch_devices``; default: all). ``long_run``: compile the ray cast
-    unrolled in every batch (see ``LONG_RUN_STEPS``)."""
+    (``wfjax.devices.batch_devices``; default: all).
+
+    ``unrolled_cast``: the rollouts' ray cast unrolled pair by pair in every batch
+    (``RolloutStatic.unrolled_cast``; larger batches, in blocks, always unroll it). In a batch
+    of one block per device it runs each step faster (a generation of the default 50
+    candidates about 0.6x as long, its rollouts) and compiles about 0.1-0.2 s longer: the
+    optimisers' calls take it (``tune``); ``evaluate`` and a result's final summaries keep the
+    reduction (unrolled with their older loop emitters they compiled 0.3 s longer). The two
+    forms give the same fitness bits (tests/test_rollout.py), but at an exact tie of two walls
+    they share the minimum's derivative out differently: ``tune`` leaves it off for optimisers
+    that use the gradient."""
     count = devices.batch_devices(batch)
     params, static = _nominal_args(
         cfg.course,
@@ -196,20 +185,22 @@ def nominal(cfg, key=None, batch: int | None = None, long_run: bool = False) -> 
     if key is None:
         x64 = jax.config.jax_enable_x64
         key = _default_key(cfg.sensor.noise_seed, x64, devices.device_count(), count)
-    static = static._replace(unrolled_cast=long_run)
+    static = static._replace(unrolled_cast=unrolled_cast)
     return Objective("nominal", static, devices=count), (params, key)
 
 
-def from_config(cfg, key=None, batch: int | None = None, long_run: bool = False) -> tuple[Objective, tuple]:
+def from_config(
+    cfg, key=None, batch: int | None = None, unrolled_cast: bool = False
+) -> tuple[Objective, tuple]:
     """The Objective a TuneConfig asks for, and its args: the robust aggregate when
     ``cfg.robust.samples`` > 0 (``key`` is then unused: each scenario has its own noise
-    draw), else the nominal course. ``batch`` and ``long_run`` as in ``nominal``. Call inside
+    draw), else the nominal course. ``batch`` and ``unrolled_cast`` as in ``nominal``. Call inside
     ``precision_scope(cfg)``."""
     if not cfg.robust.samples:
-        return nominal(cfg, key, batch, long_run)
+        return nominal(cfg, key, batch, unrolled_cast)
     count = devices.batch_devices(batch)
     stacked, static, keys = _robust_args(cfg, count)
-    static = static._replace(unrolled_cast=long_run)
+    static = static._replace(unrolled_cast=unrolled_cast)
     aggregate, alpha = cfg.robust.aggregate, float(cfg.robust.cvar_alpha)
     return Objective("robust", static, aggregate, alpha, devices=count), (stacked, keys)
 

@@ -76,8 +76,8 @@ class RolloutStatic(NamedTuple):
     # exact with lag, and no sub-step can turn more than robot.SMALL_TURN: the heading's cosine
     # and sine are carried and rotated by each sub-step's turn (no trig per step)
     small_turns: bool = False
-    # the ray cast unrolled in a batch of one block too (``sim.rollouts``): faster per step,
-    # about 1 s more compile; the optimisers' calls of a long run (``objective.is_long_run``)
+    # the ray cast unrolled in a batch of one block too (``sim.rollouts``): faster per step, a
+    # little longer to compile; the optimisers' calls (``objective.nominal``)
     unrolled_cast: bool = False
 
 

@@ -224,7 +224,7 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
     Returns:
         Summary, or (Summary, Trace) when ``record``.
     """
-    init, step, finish = _parts(p, static, key, record)
+    init, step, finish, _ = _parts(p, static, key, record)
     gains, valid, carry0 = init(gains)
     final, trace = jax.lax.scan(lambda c, t: step(gains, c, t), carry0, jnp.arange(static.steps))
     summary = finish(valid, final)
@@ -276,7 +276,7 @@ def rollouts(gains, p: SimParams, static: RolloutStatic, key=None) -> Summary:
     small course compute the ray cast once per step over the
     candidates (``sensor.nearest_hit_unrolled`` in a ``lax.cond``, whose result XLA keeps in
     memory instead of recomputing it in each consumer); so does a batch of one block with
-    ``static.unrolled_cast`` (a long run's optimiser calls). XLA compiles each rollout loop as one
+    ``static.unrolled_cast`` (the optimisers' calls). XLA compiles each rollout loop as one
     function (``wfjax.devices.SMALL_LOOP_BYTES``). Results are the same bit for bit whatever
     the batch (tests/test_rollout.py); gradients too, but where two walls give a ray exactly
     the same range, which the two forms of the minimum share out differently.
@@ -297,27 +297,50 @@ def rollouts(gains, p: SimParams, static: RolloutStatic, key=None) -> Summary:
 
 
 def _rollouts(gains, p: SimParams, static: RolloutStatic, key, unrolled: bool) -> Summary:
-    init, step, finish = _parts(p, static, key, False, unrolled)
+    init, step, finish, nearest_range = _parts(p, static, key, False)
     gains, valid, carry0 = jax.vmap(init)(gains)
     # The gains as three (N,) columns and the step count in the carry: an (N, 3) array or
     # the scanned (steps,) indices would be buffers past SEQUENTIAL_BYTES in every step.
     columns = (gains[:, 0], gains[:, 1], gains[:, 2])
-    batched_step = jax.vmap(step, in_axes=(0, 0, None))
+    batched_step = jax.vmap(step, in_axes=(0, 0, None, 0 if unrolled else None))
 
     def body(state, _):
         carry, t = state
-        carry, _ = batched_step(columns, carry, t)
+        sensed = None
+        if unrolled:
+            # The shortest range pair by pair over the whole batch, in a conditional (always
+            # taken) whose result XLA keeps in memory instead of recomputing it in each
+            # consumer; outside the vmap, so that JAX traces it once and need not batch it.
+            cos_heading, sin_heading = _heading_cs(carry, static)
+            sensed = jax.lax.cond(
+                t >= 0,
+                nearest_range,
+                lambda x, *_: jnp.broadcast_to(p.max_range, x.shape),
+                carry.x,
+                carry.y,
+                cos_heading,
+                sin_heading,
+            )
+        carry, _ = batched_step(columns, carry, t, sensed)
         return (carry, t + 1), None
 
     (final, _), _ = jax.lax.scan(body, (carry0, jnp.zeros((), jnp.int32)), None, length=static.steps)
     return jax.vmap(finish)(valid, final)
 
 
-def _parts(p: SimParams, static: RolloutStatic, key, record: bool, unrolled: bool = False):
-    """The rollout as ``init(gains) -> (gains, valid, carry)``, ``step(gains, carry, t) ->
-    (carry, Trace or None)`` and ``finish(valid, carry) -> Summary``, each of one robot.
-    ``unrolled``: the step's shortest range by ``sensor.nearest_hit_unrolled`` in a
-    conditional (no noise, no trace)."""
+def _heading_cs(carry: _Carry, static: RolloutStatic):
+    """(cos, sin) of the carried heading: carried themselves with ``static.small_turns``."""
+    if static.small_turns:  # carried, rotated with the heading (no trig per step)
+        return carry.heading_cs
+    return jnp.cos(carry.theta), jnp.sin(carry.theta)
+
+
+def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
+    """The rollout as ``init(gains) -> (gains, valid, carry)``, ``step(gains, carry, t,
+    sensed=None) -> (carry, Trace or None)`` and ``finish(valid, carry) -> Summary``, each of
+    one robot, and ``nearest_range(x, y, cos_heading, sin_heading)``, the shortest range over
+    all rays by ``sensor.nearest_hit_unrolled``, elementwise over arrays of robots. ``sensed``:
+    the step's shortest range when the caller computed it so (no noise, no trace)."""
     dtype = p.dt.dtype
     c_worst = worst_step_cost(p, static)
     crash_cost = p.crash_weight * c_worst
@@ -337,8 +360,11 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool, unrolled: boo
             ranges = jnp.clip(ranges + p.noise_std * noise, 0.0, p.max_range)
         return ranges
 
-    def nearest_hit(x, y, cos_heading, sin_heading):
-        dir_x, dir_y = ray_directions(cos_heading, sin_heading)
+    def nearest_range(x, y, cos_heading, sin_heading):
+        # ray_directions one ray at a time: the same operations, on arrays shaped like x
+        rays = [(ray_cos[r], ray_sin[r]) for r in range(ray_cos.shape[0])]
+        dir_x = [cos_heading * c - sin_heading * s for c, s in rays]
+        dir_y = [sin_heading * c + cos_heading * s for c, s in rays]
         return _sensor.nearest_hit_unrolled(x, y, dir_x, dir_y, p.wall_start, p.wall_vec, p.max_range)
 
     dist0, along0 = _sensor.wall_distances_squared(x0, y0, p.wall_start, p.wall_vec, p.wall_inv_len2)
@@ -374,7 +400,7 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool, unrolled: boo
         valid = jnp.all(jnp.isfinite(gains))
         return jnp.where(valid, gains, 0.0), valid, carry0
 
-    def step(gains, carry: _Carry, t):
+    def step(gains, carry: _Carry, t, sensed=None):
         distance_sq, along = _sensor.wall_distances_squared(
             carry.x, carry.y, p.wall_start, p.wall_vec, p.wall_inv_len2
         )
@@ -383,24 +409,10 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool, unrolled: boo
         nearest = _nearest_followed(distance_sq, p)
         arc = _arc_position(nearest, along, p)
         progress = carry.progress + jnp.where(alive, _unwrap(arc - carry.arc, p.loop_length), 0.0)
-        if static.small_turns:  # carried, rotated with the heading (no trig per step)
-            cos_heading, sin_heading = carry.heading_cs
-        else:
-            cos_heading, sin_heading = jnp.cos(carry.theta), jnp.sin(carry.theta)
-        if unrolled:
+        cos_heading, sin_heading = _heading_cs(carry, static)
+        if sensed is not None:
             ranges = None
-            error = (
-                jax.lax.cond(
-                    t >= 0,  # always: a conditional's result is kept in memory, not recomputed
-                    nearest_hit,
-                    lambda *_: p.max_range,
-                    carry.x,
-                    carry.y,
-                    cos_heading,
-                    sin_heading,
-                )
-                - p.setpoint
-            )
+            error = sensed - p.setpoint
         else:
             ranges = sense(carry.x, carry.y, cos_heading, sin_heading, t)
             error = jnp.min(ranges) - p.setpoint
@@ -480,4 +492,4 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool, unrolled: boo
             heading_rms=jnp.sqrt(final.heading_sq / jnp.maximum(final.straight_steps, 1.0)),
         )
 
-    return init, step, finish
+    return init, step, finish, nearest_range

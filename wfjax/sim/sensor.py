@@ -49,13 +49,15 @@ def cast_ray_directions(x, y, dir_x, dir_y, wall_start, wall_vec, max_range):
     return jnp.minimum(jnp.min(hits, axis=-1), max_range)
 
 
-def _hit_distance(wx, wy, dx, dy, sx, sy):
+def _hit_distance(wx, wy, dx, dy, sx, sy, along_ray=None):
     """Distance along rays (dx, dy) to walls (s, from w = wall start minus ray origin), inf
-    where a ray misses a wall; arrays broadcast together."""
+    where a ray misses a wall; arrays broadcast together. ``along_ray``: ``cross2(wx, wy, sx,
+    sy)`` when the caller has it (it depends on the wall only)."""
     denom = cross2(dx, dy, sx, sy)
     parallel = jnp.abs(denom) < _PARALLEL_EPS
     inverse = 1.0 / jnp.where(parallel, 1.0, denom)
-    t = cross2(wx, wy, sx, sy) * inverse  # distance along the ray
+    along_ray = cross2(wx, wy, sx, sy) if along_ray is None else along_ray
+    t = along_ray * inverse  # distance along the ray
     u = cross2(wx, wy, dx, dy) * inverse  # position along the wall, 0..1
     # Watertight: u is rounded, so a ray through the vertex two walls share could land a hair
     # outside both; a tolerance of 64 ulp extends each wall by 64 ulp of its length (7.6e-4 cm
@@ -74,20 +76,28 @@ def nearest_hit_unrolled(x, y, dir_x, dir_y, wall_start, wall_vec, max_range):
     candidates (it vectorises the reduction of ``cast_ray_directions`` over rays). Its size
     grows with rays x walls: meant for small courses.
 
+    It also takes a batch directly, without ``vmap`` (what the rollout does: its tracing is then
+    not batched again): ``x``, ``y`` of any shape and the rays as sequences of arrays of that
+    shape.
+
     Args:
-        x, y: () position, cm. dir_x, dir_y: (num_rays,) unit ray directions.
+        x, y: () position, cm (or any shape, with the rays as sequences).
+        dir_x, dir_y: (num_rays,) unit ray directions, or sequences of num_rays arrays shaped
+            like ``x``.
         wall_start, wall_vec: (num_walls, 2) segments, cm. max_range: () cm.
 
     Returns:
-        () range in [0, max_range], cm.
+        () range in [0, max_range], cm (shaped like ``x``).
     """
+    walls = []
+    for w in range(wall_start.shape[0]):
+        wx, wy, sx, sy = wall_start[w, 0] - x, wall_start[w, 1] - y, wall_vec[w, 0], wall_vec[w, 1]
+        walls.append((wx, wy, sx, sy, cross2(wx, wy, sx, sy)))
     best = max_range
-    for r in range(dir_x.shape[0]):
-        for w in range(wall_start.shape[0]):
-            hit = _hit_distance(
-                wall_start[w, 0] - x, wall_start[w, 1] - y, dir_x[r], dir_y[r], wall_vec[w, 0], wall_vec[w, 1]
-            )
-            best = jnp.minimum(best, hit)
+    for r in range(len(dir_x)):
+        dx, dy = dir_x[r], dir_y[r]
+        for wx, wy, sx, sy, along_ray in walls:
+            best = jnp.minimum(best, _hit_distance(wx, wy, dx, dy, sx, sy, along_ray))
     return best
 
 
