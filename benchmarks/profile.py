@@ -166,7 +166,8 @@ def measure(count: int) -> dict:
         calls = {}
         for steps in (400, 1600):
             c = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, steps=steps))
-            obj, args = objective.nominal(c, batch=n)
+            # the call the optimisers make: tune's unrolled cast (objective.nominal)
+            obj, args = objective.nominal(c, batch=n, unrolled_cast=True)
             if steps == 400:
                 begin = time.perf_counter()
                 objective.fitness.lower(obj, gains, args).compile()
