@@ -308,11 +308,16 @@ def program_key(cfg: TuneConfig) -> tuple:
         for f in dataclasses.fields(TuneConfig)
         if f.name not in ("seed", *names)
     )
-    structure = tuple(
+    return rest + _stage_optimizers(cfg)
+
+
+def _stage_optimizers(cfg: TuneConfig) -> tuple:
+    """The Optimizer of each stage of ``cfg.optimizer``, as each stage sees its config."""
+    names = optimizers.stages(cfg.optimizer)
+    return tuple(
         optimizers.make(driver.stage_configs([cfg], name, first=index == 0)[0])
         for index, name in enumerate(names)
     )
-    return rest + structure
 
 
 def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
@@ -362,11 +367,7 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
 
 def _uses_gradient(cfg: TuneConfig) -> bool:
     """Whether any stage of ``cfg.optimizer`` needs the fitness gradient."""
-    names = optimizers.stages(cfg.optimizer)
-    return any(
-        optimizers.make(driver.stage_configs([cfg], name, first=index == 0)[0]).uses_gradient
-        for index, name in enumerate(names)
-    )
+    return any(stage.uses_gradient for stage in _stage_optimizers(cfg))
 
 
 def _final_scores(gains, cfg):

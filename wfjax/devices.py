@@ -94,7 +94,7 @@ def use_cpu_flags() -> None:
     if started and wanted != flags:
         warnings.warn(
             "wfjax: JAX started before wfjax was imported, so XLA runs without wfjax's CPU flags "
-            f"{CPU_FLAGS + (SMALL_LOOP_OPTION,)}: rollouts are slower and a colony's result may "
+            f"{CPU_FLAGS + (WIDE_VECTORS, SMALL_LOOP_OPTION)}: rollouts are slower and a colony's result may "
             "depend on how many colonies share the call; import wfjax before using JAX",
             stacklevel=3,
         )
