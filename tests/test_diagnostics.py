@@ -12,7 +12,7 @@ from wfjax import diagnostics, objective
 CFG = wfjax.TuneConfig()
 
 
-def fake_trajectory(x, y, theta, omega_command):
+def fake_trajectory(x, y, theta, u):
     n = len(x)
     return wfjax.Trajectory(
         t=np.arange(n) * 0.05,
@@ -21,8 +21,8 @@ def fake_trajectory(x, y, theta, omega_command):
         theta=np.asarray(theta, float),
         ranges=np.zeros((n, 1)),
         error=np.zeros(n),
-        omega=np.zeros(n),
-        omega_command=np.asarray(omega_command, float),
+        turn_rate=np.zeros(n),
+        u=np.asarray(u, float),
         wall_distance=np.full(n, 20.0),
         crashed=np.zeros(n, bool),
         progress=np.zeros(n),

@@ -1,5 +1,6 @@
 """A map made here, tuned end to end by the command line, exported for ROS 2, C and JSON."""
 
+import dataclasses
 import json
 import shutil
 import subprocess
@@ -11,11 +12,14 @@ import pytest
 
 import wfjax
 from wfjax import cli, export
+from wfjax.results import History, Timing
 from wfjax.sim import controller as _controller
 
 yaml = pytest.importorskip("yaml", reason="the export tests read the ROS 2 file with PyYAML (test extra)")
 pytest.importorskip("skimage", reason="course.map needs the maps extra (scikit-image)")
 
+import robot_from_export  # noqa: E402
+from conftest import GOOD_GAINS  # noqa: E402
 from test_maps import L_ROOM, draw, write_map  # noqa: E402
 
 
@@ -100,6 +104,106 @@ def test_si_export_drives_the_same_turn_commands(tuned):
         assert u == pytest.approx(u_want, rel=1e-9, abs=1e-12)
 
 
+def result_of(gains, cfg) -> wfjax.TuneResult:
+    """A TuneResult of ``gains`` on ``cfg`` as tune would write it (its fitness from evaluate)."""
+    gains = tuple(float(g) for g in np.asarray(gains, np.float32))
+    fitness = float(wfjax.evaluate(gains, cfg)[0])
+    summary = {k: np.asarray(v)[0].item() for k, v in wfjax.summarize(gains, cfg)._asdict().items()}
+    one = np.array([fitness])
+    history = History(one, one, one, np.array([gains]))
+    return wfjax.TuneResult(gains, fitness, history, Timing(0.0, 0.0, 0.0), cfg, summary, {"wfjax": "0.1.0"})
+
+
+LATE_OFFSET = wfjax.TuneConfig(
+    controller=wfjax.ControllerConfig(latency=0.05),
+    sensor=wfjax.SensorConfig(origin=(3.0, -4.0)),
+)
+
+
+@pytest.mark.parametrize("units", ["m", "cm"])
+@pytest.mark.parametrize("case", ["default", "latency and sensor origin", "map"])
+def test_the_exported_file_alone_drives_the_course_to_wfjax_fitness(tuned, case, units):
+    # A robot integrator's NumPy robot (tests/robot_from_export.py, no wfjax inside) reads the
+    # JSON and drives the course it describes: wfjax's fitness to 1e-3 (float32 against RK4 in
+    # float64), no collision, and the same turn direction (a wrong sign crashes at once).
+    if case == "map":
+        result = tuned[1]
+    else:
+        result = result_of(GOOD_GAINS, wfjax.TuneConfig() if case == "default" else LATE_OFFSET)
+    assert not result.summary["crashed"]
+    exported = json.loads(export.controller_json(result, units))
+    scale = 1e4 if units == "m" else 1.0  # the file's error in m: its mse in m^2
+    driven = robot_from_export.drive(exported)
+    assert not driven["crashed"]
+    assert driven["fitness"] * scale == pytest.approx(exported["provenance"]["fitness"], rel=1e-3)
+    assert exported["provenance"]["fitness"] == result.fitness
+
+
+def test_a_wrong_turn_sign_is_caught_by_the_drive():
+    # The check above can fail: the law with u's sign flipped turns away and crashes.
+    exported = json.loads(export.controller_json(result_of(GOOD_GAINS, wfjax.TuneConfig()), "cm"))
+    for key in ("kp", "ki", "kd"):
+        exported["controller"][key] *= -1.0
+    assert robot_from_export.drive(exported)["crashed"]
+
+
+def test_latency_and_origin_are_what_the_trajectory_shows():
+    # Closed forms on wfjax's own trajectory: the ranges are cast from the rotated origin, and
+    # u is the PID of the error sensed one period earlier (the readings before tick 0 = r_0).
+    cfg = LATE_OFFSET
+    tr = wfjax.simulate(GOOD_GAINS, cfg)
+    k = 37
+    c, s = np.cos(tr.theta[k]), np.sin(tr.theta[k])
+    ox, oy = tr.x[k] + 3.0 * c + 4.0 * s, tr.y[k] + 3.0 * s - 4.0 * c
+    walls = tr.walls.reshape(-1, 4).tolist()
+    want = robot_from_export.cast(ox, oy, tr.theta[k], cfg.sensor.angles, walls, cfg.sensor.max_range)
+    np.testing.assert_allclose(tr.ranges[k], want, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(tr.error, tr.ranges.min(axis=1) - cfg.controller.setpoint, atol=1e-5)
+    delayed = np.concatenate([tr.error[:1], tr.error[:-1]])
+    undelayed = {**export.controller(result_of(GOOD_GAINS, cfg), "cm"), "latency_periods": 0}
+    law = robot_from_export.Controller(undelayed)
+    u = [law.step(e + cfg.controller.setpoint)[0] for e in delayed]
+    np.testing.assert_allclose(tr.u, u, rtol=1e-4, atol=1e-5)
+
+
+def test_c_header_runs_the_law_on_wfjax_errors(tmp_path):
+    # The header's own pid_step, compiled into a C program fed wfjax's sensed ranges, prints
+    # wfjax's wheel commands (float32's precision: wfjax computes them in float32).
+    compiler = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+    if compiler is None:
+        pytest.skip("no C compiler (cc, gcc or clang) on this machine")
+    result = result_of(GOOD_GAINS, LATE_OFFSET)
+    (tmp_path / "gains.h").write_text(export.c_header(result, "cm"))
+    tr = wfjax.simulate(result.gains, result.config)
+    ranges = tr.ranges.min(axis=1)
+    (tmp_path / "main.c").write_text(
+        '#include <stdio.h>\n#include "gains.h"\n'
+        "int main(void) {\n  wfjax_pid_state s; double r, right, left, u;\n  wfjax_pid_init(&s);\n"
+        '  while (scanf("%lf", &r) == 1) {\n    u = wfjax_pid_step(&s, r, &right, &left);\n'
+        '    printf("%.17g %.17g %.17g\\n", u, right, left);\n  }\n  return 0;\n}\n'
+    )
+    binary = tmp_path / "main"
+    flags = ["-std=c99", "-Wall", "-Wextra", "-Werror"]
+    subprocess.run([compiler, *flags, "-o", str(binary), "main.c"], check=True, cwd=tmp_path)
+    text = "\n".join(repr(float(r)) for r in ranges)
+    printed = subprocess.run([str(binary)], input=text, check=True, capture_output=True, text=True).stdout
+    u, right, left = np.loadtxt(printed.splitlines()).T
+    np.testing.assert_allclose(u, tr.u, rtol=1e-5, atol=1e-6)
+    r = result.config.robot
+    # the body's turn rate from those wheel commands is -u (+ counter-clockwise): u > 0 turns right
+    np.testing.assert_allclose(r.wheel_radius * (right - left) / r.wheel_base, -tr.u, rtol=1e-5, atol=1e-6)
+
+
+def test_ros2_file_through_pyyaml_runs_the_same_law(tmp_path):
+    result = result_of(GOOD_GAINS, LATE_OFFSET)
+    params = yaml.safe_load(export.ros2_parameters(result, units="m"))["wall_follower"]["ros__parameters"]
+    tr = wfjax.simulate(result.gains, result.config)
+    law = robot_from_export.Controller(params)
+    commands = np.array([law.step(r / 100.0) for r in tr.ranges.min(axis=1)])
+    np.testing.assert_allclose(commands[:, 0], tr.u, rtol=1e-4, atol=1e-5)
+    assert params["sensor_origin"] == [0.03, -0.04] and params["latency_periods"] == 1
+
+
 def test_c_header_compiles_and_reproduces_the_gains(tuned, capsys, tmp_path):
     compiler = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
     if compiler is None:
@@ -127,8 +231,14 @@ def test_json_export_is_the_controller_alone(tuned, capsys):
     path, result = tuned
     code, out, _ = run(capsys, "export", path, "--format", "json")
     data = json.loads(out)
-    assert code == 0 and data["format"] == "wfjax.Controller/1"
+    assert code == 0 and data["format"] == "wfjax.Controller/2"
     assert data["controller"] == export.controller(result, "m")
+    # every field has its unit; the course is there to re-check the fitness
+    assert set(data["field_units"]) == {f"controller.{k}" for k in data["controller"]} | {
+        f"course.{k}" for k in data["course"]
+    }
+    assert data["course"]["steps"] == result.config.simulation.steps
+    assert data["provenance"]["fitness_unit"] == "cm^2" and "angular.z = -u" in data["law"]
     assert data["provenance"]["config_sha256"] == export.config_digest(result.config)
     assert data["units"]["length"] == "m" and "e_prev" in data["law"]
 
@@ -145,3 +255,20 @@ def test_export_errors(tuned, capsys, tmp_path):
         export.controller(result, "mm")
     with pytest.raises(ValueError, match="prefix='gains' is invalid: must be an upper-case C identifier"):
         export.c_header(result, prefix="gains")
+
+
+def test_strings_from_a_result_file_cannot_inject_code(tmp_path):
+    # A crafted version string (a comment's end, a newline, a directive) reaches every format
+    # reduced to a safe alphabet: the header still compiles to nothing but its own defines.
+    result = result_of(GOOD_GAINS, wfjax.TuneConfig())
+    evil = '1.0" */\n#define WFJAX_KP 99\n/* "'
+    result = dataclasses.replace(result, versions={"wfjax": evil})
+    header = export.c_header(result)
+    assert header.count("#define WFJAX_KP ") == 1 and "\n#define WFJAX_KP 99" not in header
+    assert "*/\n#define" not in header.split("#ifndef")[0]
+    for fmt in export.FORMATS:
+        text = export.export(result, fmt)
+        assert "\n#define WFJAX_KP 99" not in text and "WFJAX_KP 99\n" not in text
+    params = yaml.safe_load(export.ros2_parameters(result))
+    assert list(params) == ["wall_follower"]
+    assert export.safe_text(evil) == "1.0? ?/??define WFJAX_KP 99?/? ?"  # quote, *, newline, # -> ?

@@ -77,7 +77,7 @@ def test_exact_arcs_with_ideal_wheels_lie_on_the_true_circle():
     # A constant turn rate: the exact model's poses lie on the circle of radius v / omega = 25 cm
     # centred at (0, -25), whatever the step.
     tr = far_run("exact", 0.0)
-    np.testing.assert_allclose(tr.omega, -0.8)
+    np.testing.assert_allclose(tr.turn_rate, -0.8)
     np.testing.assert_allclose(np.diff(tr.theta), -0.8 * 0.05, atol=1e-12)
     np.testing.assert_allclose(np.hypot(tr.x, tr.y + 25.0), 25.0, rtol=1e-9)
 
@@ -96,10 +96,10 @@ def test_motor_lag_turn_rate_closed_form():
     tau, dt = 0.2, 0.05
     tr = far_run("exact", tau)
     d = math.exp(-dt / tau)
-    k = np.arange(len(tr.omega))
-    np.testing.assert_allclose(tr.omega, -0.8 * (1 - tau / dt * (1 - d) * d**k), rtol=1e-9, atol=1e-12)
+    k = np.arange(len(tr.turn_rate))
+    np.testing.assert_allclose(tr.turn_rate, -0.8 * (1 - tau / dt * (1 - d) * d**k), rtol=1e-9, atol=1e-12)
     # and the heading is its integral
-    np.testing.assert_allclose(np.diff(tr.theta), tr.omega[:-1] * dt, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(np.diff(tr.theta), tr.turn_rate[:-1] * dt, rtol=1e-9, atol=1e-12)
 
 
 @pytest.mark.parametrize("omega", [0.0, 1e-9, 1e-4, 0.3, -2.0, 12.0])

@@ -52,7 +52,7 @@ def test_corner_metrics_on_a_known_run():
     assert metrics["corner_visits"] >= 6  # six corners in a lap of the L-shaped room
     near = np.abs(traj.error) > 0
     assert 0 < metrics["corner_peak_error"] <= np.abs(traj.error[near]).max()
-    assert metrics["omega_variation"] == pytest.approx(np.abs(np.diff(traj.omega)).sum())
+    assert metrics["omega_variation"] == pytest.approx(np.abs(np.diff(traj.turn_rate)).sum())
     straight = wfjax.TuneConfig(course=wfjax.CourseConfig(preset="straight"))
     assert (
         report_metrics.corner_metrics(wfjax.simulate((0.3, 0.0, 0.3), straight), straight)["corner_visits"]

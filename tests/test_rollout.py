@@ -39,7 +39,7 @@ def test_good_gains_follow_a_full_lap_without_collision():
     w = DEFAULT.simulation.effort_weight
     assert s["fitness"] == pytest.approx(s["objective"] + w * s["effort"], rel=1e-6)
     assert s["objective"] == pytest.approx(np.mean(tr.error**2), rel=1e-5)
-    assert s["effort"] == pytest.approx(np.mean(tr.omega_command**2), rel=1e-5)
+    assert s["effort"] == pytest.approx(np.mean(tr.u**2), rel=1e-5)
 
 
 @pytest.mark.parametrize("preset", ["straight", "rectangle", "l_room", "corridor"])
@@ -377,7 +377,7 @@ def test_objectives_relate_as_documented():
     rmse = wfjax.simulate(GOOD_GAINS, with_sim(objective="rmse"))
     iae = wfjax.simulate(GOOD_GAINS, with_sim(objective="iae"))
     itae = wfjax.simulate(GOOD_GAINS, with_sim(objective="itae"))
-    effort = DEFAULT.simulation.effort_weight * np.mean(mse.omega_command**2)  # the same in all four
+    effort = DEFAULT.simulation.effort_weight * np.mean(mse.u**2)  # the same in all four
     assert rmse.summary["fitness"] == pytest.approx(math.sqrt(mse.summary["fitness"]), rel=1e-6)
     assert iae.summary["fitness"] == pytest.approx(np.mean(np.abs(mse.error)) + effort, rel=1e-5)
     assert itae.summary["fitness"] == pytest.approx(np.mean(mse.t * np.abs(mse.error)) + effort, rel=1e-5)

@@ -1,11 +1,17 @@
 """Tuned gains out to a robot: a ROS 2 parameter file, a C header, or plain JSON.
 
-Every format carries the controller as wfjax simulated it (the same discrete law, below) in
-SI units by default (metres, seconds, radians: ROS's REP 103), or in wfjax's centimetres with
-``units="cm"``. The gains act on a distance error, so they scale with the length unit: a gain
-of 0.5 rad/s per cm is 50 rad/s per m.
+Every format carries the controller as wfjax simulated it, in SI units by default (metres,
+seconds, radians: ROS's REP 103), or in wfjax's centimetres with ``units="cm"``: the gains,
+the discrete law (``DISCRETE_LAW``, written into every file, with its sign convention), the
+sensor's mount (ray angles and origin, the reading of a miss), the latency, the wheel
+mapping and limits, the lag model and the initial state. The gains act on a distance error,
+so they scale with the length unit: a gain of 0.5 rad/s per cm is 50 rad/s per m.
 
-The controller's discrete law is ``DISCRETE_LAW`` (written into every file).
+The JSON form also carries the course, start, steps and objective, so that
+``provenance.fitness`` can be re-checked from the file alone (tests/robot_from_export.py
+does, with its own NumPy robot). The C header carries the law as a ``static inline``
+function. Every string that reaches a file is checked or reduced to a safe alphabet
+(``safe_text``): a result file cannot inject lines into generated code.
 """
 
 from __future__ import annotations
@@ -13,19 +19,36 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 
 FORMATS = ("ros2", "header", "json")
 DISCRETE_LAW = """\
-Every control_period T (s), with e = sensed distance - setpoint:
+Every control_period T (s), at tick k = 0, 1, ...:
+  r_k = the shortest range of the rays, cast from sensor_origin (robot frame: x forward,
+        y left) at ray_angles (rad from the heading, negative to the right); a ray that
+        hits nothing within max_range reads max_range
+  e = r_(k - latency_periods) - setpoint        (readings before tick 0 equal r_0)
   I = clamp(I + e T, -integral_limit, integral_limit)
   D = D + T / (derivative_filter + T) * ((e - e_prev) / T - D)
-  u = clamp(kp e + ki I + kd D, -output_limit, output_limit)   (turn rate, rad/s, + is left)
-  e_prev = e        (at start: I = D = 0, e_prev = the first error)
-held until the next update; wheel commands (speed +- u wheel_base / 2) / wheel_radius
-(right, left) rad/s, clamped to +-max_wheel_speed. The sensed distance is the shortest
-range of the rays at ray_angles (rad from the heading, negative to the right): the robot
-follows the wall on its right."""
+  u = clamp(kp e + ki I + kd D, -output_limit, output_limit)
+  e_prev = e        (at tick 0: I = D = 0, e_prev = e)
+Sign: u > 0 turns the robot RIGHT, toward the followed wall on its right. The turn-rate
+command is omega = -u (rad/s, REP 103: + is counter-clockwise; ROS cmd_vel: linear.x =
+speed, angular.z = -u), i.e. the wheel commands, held until the next tick, are
+  right = (speed - u wheel_base / 2) / wheel_radius
+  left  = (speed + u wheel_base / 2) / wheel_radius
+(rad/s, each clamped to +-max_wheel_speed). Plant the gains were tuned on: each wheel's
+speed follows its command with a first-order lag of time constant motor_tau (0: at once);
+at tick 0 both wheels turn at speed / wheel_radius."""
 UNITS = ("m", "cm")
+_SAFE = re.compile(r"[^A-Za-z0-9 ._+:=,()/-]")
+
+
+def safe_text(value, limit: int = 80) -> str:
+    """``value`` as text of letters, digits, spaces and ``._+:=,()/-`` only (others become
+    ``?``), at most ``limit`` characters: safe inside a C string or comment, a YAML comment
+    and a JSON string, whatever a result file held."""
+    return _SAFE.sub("?", str(value))[:limit]
 
 
 def config_digest(config) -> str:
@@ -36,13 +59,11 @@ def config_digest(config) -> str:
 
 def controller(result, units: str = "m") -> dict:
     """The controller and robot constants of a TuneResult, as plain floats in ``units``
-    (``m``: SI, ``cm``: wfjax's). Keys: kp, ki, kd (rad/s per length unit, per length unit s,
-    per length unit/s), setpoint, integral_limit (length unit s), output_limit (rad/s),
-    control_period, derivative_filter (s), speed (length unit/s), wheel_base, wheel_radius,
-    body_radius, max_range (length unit), max_wheel_speed (rad/s), motor_tau (s), ray_angles
-    (rad)."""
+    (``m``: SI, ``cm``: wfjax's); ``UNIT_NOTES`` gives each key's unit and meaning."""
     if units not in UNITS:
         raise ValueError(f"units={units!r} is invalid: must be one of {UNITS}")
+    from wfjax.sim.config import latency_periods
+
     cfg = result.config
     per_cm = 0.01 if units == "m" else 1.0  # length unit per cm
     kp, ki, kd = (float(g) / per_cm for g in result.gains)
@@ -56,6 +77,7 @@ def controller(result, units: str = "m") -> dict:
         "output_limit": c.output_limit,
         "integral_limit": c.integral_limit * per_cm,
         "derivative_filter": c.derivative_filter,
+        "latency_periods": latency_periods(c.latency, cfg.simulation.dt),
         "speed": r.speed * per_cm,
         "wheel_base": r.wheel_base * per_cm,
         "wheel_radius": r.wheel_radius * per_cm,
@@ -63,42 +85,48 @@ def controller(result, units: str = "m") -> dict:
         "max_wheel_speed": r.max_wheel_speed,
         "motor_tau": r.motor_tau,
         "max_range": s.max_range * per_cm,
+        "sensor_origin": [v * per_cm for v in s.origin],
         "ray_angles": [float(a) for a in s.angles],
     }
 
 
-_UNIT_NOTES = {
+UNIT_NOTES = {
     "kp": "rad/s per {L}",
     "ki": "rad/s per ({L} s)",
     "kd": "rad/s per ({L}/s)",
-    "setpoint": "{L}, wall distance to hold",
+    "setpoint": "{L}, range to hold (from sensor_origin)",
     "control_period": "s, PID update period (zero-order hold between updates)",
-    "output_limit": "rad/s, turn-rate clamp",
+    "output_limit": "rad/s, clamp of u",
     "integral_limit": "{L} s, anti-windup clamp of the error integral",
     "derivative_filter": "s, time constant of the derivative's low-pass (0: raw difference)",
+    "latency_periods": "control periods between sensing a range and acting on it",
     "speed": "{L}/s, forward speed",
     "wheel_base": "{L}, distance between the wheels",
     "wheel_radius": "{L}",
-    "body_radius": "{L}, for collisions",
+    "body_radius": "{L}, footprint radius for collisions (contains the wheels)",
     "max_wheel_speed": "rad/s, wheel speed clamp",
-    "motor_tau": "s, wheel speed lag the gains were tuned with",
-    "max_range": "{L}, range reported when a ray sees nothing",
+    "motor_tau": "s, first-order lag of each wheel's speed the gains were tuned with",
+    "max_range": "{L}, range read when a ray sees nothing",
+    "sensor_origin": "{L}, [x forward, y left] of the rays' start in the robot frame",
     "ray_angles": "rad from the heading, negative to the right",
 }
 
 
 def _num(value: float) -> str:
-    """Shortest text that reads back as the same float64."""
+    """Shortest text that reads back as the same float64 (an int stays an int)."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return str(value)
     if not math.isfinite(value):
         raise ValueError(f"cannot export a non-finite number {value!r}")
     return repr(float(value))
 
 
 def _provenance(result) -> list[str]:
+    cfg = result.config
     return [
-        f"wfjax {result.versions.get('wfjax', '?')} result, config sha256 {config_digest(result.config)}",
-        f"optimizer {result.optimizer}, seed {result.seed}, fitness {result.fitness!r} "
-        f"({result.config.simulation.objective}, {result.config.course.preset} course)",
+        f"wfjax {safe_text(result.versions.get('wfjax', '?'))} result, config sha256 {config_digest(cfg)}",
+        f"optimizer {safe_text(result.optimizer)}, seed {int(result.seed)}, fitness "
+        f"{_num(result.fitness)} ({cfg.simulation.objective}, {cfg.course.preset} course)",
     ]
 
 
@@ -113,13 +141,57 @@ def ros2_parameters(result, node: str = "wall_follower", units: str = "m") -> st
     lines.append(f"    units: {units}")
     for key, value in values.items():
         text = "[" + ", ".join(_num(v) for v in value) + "]" if isinstance(value, list) else _num(value)
-        lines.append(f"    {key}: {text}  # {_UNIT_NOTES[key].format(L=units)}")
+        lines.append(f"    {key}: {text}  # {UNIT_NOTES[key].format(L=units)}")
     return "\n".join(lines) + "\n"
 
 
+_C_STEP = """\
+/* The law above, one call per control tick. range: the shortest ray's reading this tick
+ * ({L}); writes the wheel commands (rad/s) and returns u (rad/s, > 0 turns right). */
+typedef struct {{
+    double integral, derivative, previous_error;
+    double readings[{P}_LATENCY_PERIODS + 1];
+    int next, started;
+}} {p}_pid_state;
+
+static inline void {p}_pid_init({p}_pid_state *s) {{ s->started = 0; }}
+
+static inline double {p}_clamp(double v, double limit) {{
+    return v > limit ? limit : (v < -limit ? -limit : v);
+}}
+
+static inline double {p}_pid_step({p}_pid_state *s, double range, double *right, double *left) {{
+    const int n = {P}_LATENCY_PERIODS + 1;
+    const double t = {P}_CONTROL_PERIOD;
+    double e, u;
+    int k;
+    if (!s->started) {{
+        for (k = 0; k < n; ++k) s->readings[k] = range;
+        s->next = 0;
+    }}
+    s->readings[s->next] = range;
+    s->next = (s->next + 1) % n;
+    e = s->readings[s->next] - {P}_SETPOINT; /* the reading {P}_LATENCY_PERIODS ticks ago */
+    if (!s->started) {{
+        s->integral = 0.0;
+        s->derivative = 0.0;
+        s->previous_error = e;
+        s->started = 1;
+    }}
+    s->integral = {p}_clamp(s->integral + e * t, {P}_INTEGRAL_LIMIT);
+    s->derivative += t / ({P}_DERIVATIVE_FILTER + t) * ((e - s->previous_error) / t - s->derivative);
+    s->previous_error = e;
+    u = {p}_clamp({P}_KP * e + {P}_KI * s->integral + {P}_KD * s->derivative, {P}_OUTPUT_LIMIT);
+    *right = {p}_clamp(({P}_SPEED - 0.5 * u * {P}_WHEEL_BASE) / {P}_WHEEL_RADIUS, {P}_MAX_WHEEL_SPEED);
+    *left = {p}_clamp(({P}_SPEED + 0.5 * u * {P}_WHEEL_BASE) / {P}_WHEEL_RADIUS, {P}_MAX_WHEEL_SPEED);
+    return u;
+}}
+"""
+
+
 def c_header(result, units: str = "m", prefix: str = "WFJAX") -> str:
-    """A C header: one ``#define PREFIX_NAME value`` per constant (doubles, units in comments),
-    the ray angles as ``PREFIX_RAY_ANGLES`` initialiser and ``PREFIX_NUM_RAYS``."""
+    """A C header: one ``#define PREFIX_NAME value`` per constant (units in comments), the ray
+    angles and origin as initialisers, and ``prefix_pid_step``, the law as C99."""
     if not prefix.isidentifier() or not prefix.isupper():
         raise ValueError(f"prefix={prefix!r} is invalid: must be an upper-case C identifier")
     values = controller(result, units)
@@ -130,37 +202,92 @@ def c_header(result, units: str = "m", prefix: str = "WFJAX") -> str:
     ]
     lines += [" *", *(f" * {line}".rstrip() for line in DISCRETE_LAW.splitlines())]
     lines += [" */", f"#ifndef {guard}", f"#define {guard}", ""]
-    lines.append(f'#define {prefix}_VERSION "{result.versions.get("wfjax", "?")}"')
+    lines.append(f'#define {prefix}_VERSION "{safe_text(result.versions.get("wfjax", "?"))}"')
     lines.append(f'#define {prefix}_CONFIG_SHA256 "{config_digest(result.config)}"')
     lines.append(f'#define {prefix}_UNITS "{units}"')
     for key, value in values.items():
-        note = _UNIT_NOTES[key].format(L=units)
-        if isinstance(value, list):
+        note = UNIT_NOTES[key].format(L=units)
+        if key == "ray_angles":
             lines.append(f"#define {prefix}_NUM_RAYS {len(value)}")
+        if isinstance(value, list):
             body = ", ".join(_num(v) for v in value)
-            lines.append(f"#define {prefix}_RAY_ANGLES {{{body}}} /* {note} */")
+            lines.append(f"#define {prefix}_{key.upper()} {{{body}}} /* {note} */")
         else:
             lines.append(f"#define {prefix}_{key.upper()} {_num(value)} /* {note} */")
-    lines += ["", f"#endif /* {guard} */"]
+    lines += ["", _C_STEP.format(P=prefix, p=prefix.lower(), L=units), f"#endif /* {guard} */"]
     return "\n".join(lines) + "\n"
 
 
+def course(result, units: str = "m") -> dict:
+    """The course, start and scoring of a result, so that its fitness can be re-checked."""
+    cfg = result.config
+    per_cm = 0.01 if units == "m" else 1.0
+    geo = cfg.geometry
+    m = cfg.simulation
+    return {
+        "walls": [[float(v) * per_cm for v in wall.reshape(-1)] for wall in geo.walls],
+        "followed": [int(k) for k in geo.followed],
+        "closed": bool(geo.closed),
+        "start": [float(geo.start[0]) * per_cm, float(geo.start[1]) * per_cm, float(geo.start[2])],
+        "steps": m.steps,
+        "objective": m.objective,
+        "effort_weight": m.effort_weight * per_cm * per_cm,
+        "crash_weight": m.crash_weight,
+        "stall_weight": m.stall_weight,
+        "min_progress": m.min_progress,
+        "precision": m.precision,
+    }
+
+
+COURSE_UNIT_NOTES = {
+    "walls": "{L}, [x1, y1, x2, y2] per wall segment",
+    "followed": "indices of the walls that form the followed wall, in order",
+    "closed": "whether the followed wall is a closed loop",
+    "start": "[x {L}, y {L}, heading rad] at tick 0",
+    "steps": "control ticks scored",
+    "objective": "per-tick error cost: mse e^2, rmse (sqrt of the mean), iae |e|, itae t |e|",
+    "effort_weight": "{L}^2 per (rad/s)^2: adds effort_weight u^2 per tick",
+    "crash_weight": "x the worst per-tick cost, every tick from the body's first touch of a wall",
+    "stall_weight": "x the worst per-tick cost x the progress shortfall below min_progress",
+    "min_progress": "fraction of speed x duration to travel along the followed wall",
+    "precision": "the float type wfjax scored in",
+}
+# wfjax scores in cm whatever units the file is in
+FITNESS_UNITS = {"mse": "cm^2", "rmse": "cm", "iae": "cm", "itae": "cm s"}
+FITNESS = (
+    "fitness = mean over the ticks of (cost(e_k) + effort_weight u_k^2), with e_k = r_k - setpoint "
+    "the error sensed at tick k (not delayed), for a run whose body (a disc of body_radius at the "
+    "axle midpoint) never touches a wall and that travels at least min_progress x speed x "
+    "steps x control_period along the followed wall; penalties otherwise (wfjax.sim.rollout). "
+    "provenance.fitness is in wfjax's cm (provenance.fitness_unit) whatever the file's units"
+)
+
+
 def controller_json(result, units: str = "m") -> str:
-    """The controller alone as JSON: the constants, their units and where they came from."""
+    """The controller, its robot and its course as JSON, with the unit of every field."""
+    values = controller(result, units)
+    scoring = course(result, units)
     payload = {
-        "format": "wfjax.Controller/1",
+        "format": "wfjax.Controller/2",
         "units": {"length": units, "time": "s", "angle": "rad"},
         "provenance": {
-            "wfjax": result.versions.get("wfjax"),
+            "wfjax": safe_text(result.versions.get("wfjax")),
             "config_sha256": config_digest(result.config),
-            "optimizer": result.optimizer,
-            "seed": result.seed,
-            "fitness": result.fitness,
+            "optimizer": safe_text(result.optimizer),
+            "seed": int(result.seed),
+            "fitness": float(result.fitness),
+            "fitness_unit": FITNESS_UNITS[result.config.simulation.objective],
         },
-        "controller": controller(result, units),
+        "controller": values,
+        "course": scoring,
+        "field_units": {
+            **{f"controller.{k}": UNIT_NOTES[k].format(L=units) for k in values},
+            **{f"course.{k}": COURSE_UNIT_NOTES[k].format(L=units) for k in scoring},
+        },
         "law": DISCRETE_LAW,
+        "fitness": FITNESS,
     }
-    return json.dumps(payload, indent=1) + "\n"
+    return json.dumps(payload, indent=1, allow_nan=False) + "\n"
 
 
 def export(result, fmt: str, units: str = "m", node: str = "wall_follower") -> str:

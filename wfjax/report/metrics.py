@@ -50,6 +50,6 @@ def corner_metrics(traj, cfg, radius: float | None = None) -> dict:
     return {
         "corner_peak_error": float(np.median(peaks)) if peaks else float("nan"),
         "settling_distance": float(np.median(settling)) if settling else float("nan"),
-        "omega_variation": float(np.sum(np.abs(np.diff(traj.omega)))),
+        "omega_variation": float(np.sum(np.abs(np.diff(traj.turn_rate)))),
         "corner_visits": len(peaks),
     }

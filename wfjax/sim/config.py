@@ -196,7 +196,9 @@ class SensorConfig:
     """Ray-cast range sensor: mount ``angles`` (rad, relative to the heading; negative is
     to the right), ``max_range`` (cm, returned on a miss), Gaussian ``noise_std`` (cm)
     drawn from ``noise_seed`` (the noise is part of the scenario: every candidate and every
-    optimiser seed sees the same realisation).
+    optimiser seed sees the same realisation). ``origin`` (x forward, y left; cm in the robot
+    frame, default the axle midpoint (0, 0)) is where every ray starts: the ranges, and so
+    ``controller.setpoint``, are measured from there.
     The sensed wall distance is the shortest of the rays' ranges. The default is a fan of
     7 rays from 135 deg right-behind to straight ahead (every 22.5 deg): its shortest ray
     approximates the distance to the nearest wall on the right, so the robot rounds outer
@@ -206,6 +208,7 @@ class SensorConfig:
     max_range: float = 100.0
     noise_std: float = 0.0
     noise_seed: int = 0
+    origin: tuple = (0.0, 0.0)
 
     def __post_init__(self):
         try:
@@ -224,6 +227,13 @@ class SensorConfig:
         number("sensor.max_range", self.max_range, 0.0, low_open=True)
         number("sensor.noise_std", self.noise_std, 0.0)
         integer("sensor.noise_seed", self.noise_seed, 0, 2**32 - 1)
+        try:
+            origin = tuple(float(v) for v in self.origin)
+        except (TypeError, ValueError):
+            origin = ()
+        if len(origin) != 2 or not all(math.isfinite(v) for v in origin):
+            fail("sensor.origin", self.origin, "two finite numbers [x, y] (cm in the robot frame)")
+        object.__setattr__(self, "origin", origin)
 
 
 @dataclass(frozen=True)
@@ -231,18 +241,43 @@ class ControllerConfig:
     """PID on ``error = sensed wall distance - setpoint`` (cm); output is the angular
     velocity command (rad/s), clamped to +-``output_limit``; the integral of the error
     (cm s) is clamped to +-``integral_limit`` (anti-windup); the derivative is low-pass
-    filtered with time constant ``derivative_filter`` (s; 0 gives the raw difference)."""
+    filtered with time constant ``derivative_filter`` (s; 0 gives the raw difference).
+    ``latency`` (s, whole control periods, default 0): the command applied at tick k is
+    computed from the range sensed ``latency`` earlier (a sensing, transport and compute
+    delay); the readings before the start equal the first one. The error that is scored is
+    the one sensed at tick k."""
 
     setpoint: float = 20.0
     output_limit: float = 4.0
     integral_limit: float = 20.0
     derivative_filter: float = 0.1
+    latency: float = 0.0
 
     def __post_init__(self):
         number("controller.setpoint", self.setpoint, 0.0, low_open=True)
         number("controller.output_limit", self.output_limit, 0.0, low_open=True)
         number("controller.integral_limit", self.integral_limit, 0.0)
         number("controller.derivative_filter", self.derivative_filter, 0.0)
+        number("controller.latency", self.latency, 0.0, 10.0)
+
+    def check(self, cfg) -> None:
+        """``latency`` must be whole control periods (``latency_periods``)."""
+        latency_periods(self.latency, cfg.simulation.dt)
+
+
+MAX_LATENCY_PERIODS = 100
+
+
+def latency_periods(latency: float, dt: float) -> int:
+    """``latency`` (s) as whole control periods of ``dt`` s; ValueError if it is not one."""
+    periods = round(latency / dt)
+    if abs(periods * dt - latency) > 1e-9 * max(dt, latency) or periods > MAX_LATENCY_PERIODS:
+        fail(
+            "controller.latency",
+            latency,
+            f"a whole number of control periods (simulation.dt = {dt} s), at most {MAX_LATENCY_PERIODS}",
+        )
+    return periods
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from wfjax.sim import robot as _robot
+from wfjax.sim.config import latency_periods
 
 
 class SimParams(NamedTuple):
@@ -30,7 +31,8 @@ class SimParams(NamedTuple):
         wall_len: (num_walls,) cm.
         loop_length: () length of a closed followed wall, cm; 0 for an open one.
         start: (3,) x cm, y cm, theta rad.
-        ray_angles: (num_rays,) rad. Every other field is a () scalar in cm, s, rad.
+        ray_angles: (num_rays,) rad. sensor_origin: (2,) where the rays start, cm in the
+            robot frame (x forward, y left). Every other field is a () scalar in cm, s, rad.
     """
 
     wall_start: jax.Array
@@ -61,6 +63,7 @@ class SimParams(NamedTuple):
     effort_weight: jax.Array
     stall_weight: jax.Array
     min_progress: jax.Array
+    sensor_origin: jax.Array
 
 
 class RolloutStatic(NamedTuple):
@@ -79,6 +82,10 @@ class RolloutStatic(NamedTuple):
     # the ray cast unrolled in a batch of one block too (``sim.rollouts``): faster per step, a
     # little longer to compile; the optimisers' calls (``objective.nominal``)
     unrolled_cast: bool = False
+    # controller.latency in control periods: the PID acts on the error sensed this many ticks earlier
+    delay: int = 0
+    # sensor.origin is not the axle midpoint: the rays start at the rotated offset
+    offset_sensor: bool = False
 
 
 def sim_params(cfg, dtype=jnp.float32) -> tuple[SimParams, RolloutStatic]:
@@ -155,6 +162,7 @@ def _sim_params(course, robot, sensor, controller, simulation, dtype):
         effort_weight=arr(m.effort_weight),
         stall_weight=arr(m.stall_weight),
         min_progress=arr(m.min_progress),
+        sensor_origin=arr(s.origin),
     )
     # The fastest turn the clamped wheels allow bounds every heading change of a sub-step.
     max_turn = 2.0 * r.wheel_radius * r.max_wheel_speed / r.wheel_base * (m.dt / substeps)
@@ -167,6 +175,8 @@ def _sim_params(course, robot, sensor, controller, simulation, dtype):
         r.motor_tau > 0,
         m.effort_weight > 0,
         r.motor_tau > 0 and m.integrator == "exact" and max_turn <= _robot.SMALL_TURN,
+        delay=latency_periods(c.latency, m.dt),
+        offset_sensor=any(v != 0.0 for v in s.origin),
     )
     return params, static
 

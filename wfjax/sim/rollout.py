@@ -72,15 +72,17 @@ CLAMP_TOLERANCE = 1e-6
 
 
 class Trace(NamedTuple):
-    """Per-step signals of the trajectory path, each (steps, ...)."""
+    """Per-step signals of the trajectory path, each (steps, ...). Sign convention: ``u`` is
+    the controller's output; the body's turn-rate command is ``-u`` (REP 103: + is
+    counter-clockwise), so a positive ``u`` turns the robot right, toward the followed wall."""
 
     x: jax.Array
     y: jax.Array
     theta: jax.Array
     ranges: jax.Array
     error: jax.Array
-    omega: jax.Array
-    omega_command: jax.Array
+    turn_rate: jax.Array
+    u: jax.Array
     wall_distance: jax.Array
     crashed: jax.Array
     progress: jax.Array
@@ -96,6 +98,8 @@ class _Carry(NamedTuple):
     # (cos theta, sin theta) with static.small_turns, rotated by each sub-step's turn; else None
     heading_cs: tuple | None
     pid: _controller.PIDState
+    # the errors sensed in the last static.delay ticks, oldest first (None without latency)
+    delayed: tuple | None
     alive: jax.Array
     arc: jax.Array
     progress: jax.Array
@@ -373,8 +377,16 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
         # The mount directions rotated by the heading: no trig per ray.
         return cos_heading * ray_cos - sin_heading * ray_sin, sin_heading * ray_cos + cos_heading * ray_sin
 
+    def ray_origin(x, y, cos_heading, sin_heading):
+        # sensor.origin rotated by the heading (the axle midpoint when it is (0, 0))
+        if not static.offset_sensor:
+            return x, y
+        ox, oy = p.sensor_origin[0], p.sensor_origin[1]
+        return x + cos_heading * ox - sin_heading * oy, y + sin_heading * ox + cos_heading * oy
+
     def sense(x, y, cos_heading, sin_heading, t):
         dir_x, dir_y = ray_directions(cos_heading, sin_heading)
+        x, y = ray_origin(x, y, cos_heading, sin_heading)
         ranges = _sensor.cast_ray_directions(x, y, dir_x, dir_y, p.wall_start, p.wall_vec, p.max_range)
         if static.noisy:
             noise = jax.random.normal(jax.random.fold_in(key, t), ranges.shape, dtype)
@@ -386,6 +398,7 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
         rays = [(ray_cos[r], ray_sin[r]) for r in range(ray_cos.shape[0])]
         dir_x = [cos_heading * c - sin_heading * s for c, s in rays]
         dir_y = [sin_heading * c + cos_heading * s for c, s in rays]
+        x, y = ray_origin(x, y, cos_heading, sin_heading)
         return _sensor.nearest_hit_unrolled(x, y, dir_x, dir_y, p.wall_start, p.wall_vec, p.max_range)
 
     dist0, along0 = _sensor.wall_distances_squared(x0, y0, p.wall_start, p.wall_vec, p.wall_inv_len2)
@@ -399,6 +412,7 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
         (cruise, cruise) if static.lag else None,
         (jnp.cos(theta0), jnp.sin(theta0)) if static.small_turns else None,
         _controller.pid_init(error0),
+        (error0,) * static.delay if static.delay else None,  # the readings before the start
         jnp.array(True),
         _arc_position(_nearest_followed(dist0, p), along0, p),
         zero,
@@ -437,10 +451,15 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
         else:
             ranges = sense(carry.x, carry.y, cos_heading, sin_heading, t)
             error = jnp.min(ranges) - p.setpoint
+        if static.delay:  # the controller acts on the error sensed static.delay ticks ago
+            acted, delayed = carry.delayed[0], (*carry.delayed[1:], error)
+        else:
+            acted, delayed = error, None
         pid, u = _controller.pid_step(
-            carry.pid, error, gains, p.dt, p.integral_limit, p.output_limit, p.derivative_filter
+            carry.pid, acted, gains, p.dt, p.integral_limit, p.output_limit, p.derivative_filter
         )
-        # Wall on the right: too far (error > 0) means turn right (negative omega).
+        # Wall on the right: too far (error > 0, u > 0) means turn right: the turn-rate command
+        # is -u (REP 103, + counter-clockwise); export.DISCRETE_LAW states the same.
         if static.lag:
             right, left = _robot.wheel_speeds(p.speed, -u, p.wheel_base, p.wheel_radius)
             command = (
@@ -470,6 +489,7 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
             wheels,
             heading_cs if static.small_turns else None,
             pid,
+            delayed,
             alive,
             arc,
             progress,
@@ -486,7 +506,7 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
         if not record:
             return new, None
         return new, Trace(
-            carry.x, carry.y, carry.theta, ranges, error, omega, -u, wall_distance, ~alive, progress
+            carry.x, carry.y, carry.theta, ranges, error, omega, u, wall_distance, ~alive, progress
         )
 
     def finish(valid, final: _Carry) -> Summary:
