@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wfjax import diagnostics, driver, native, objective, optimizers
+from wfjax import diagnostics, driver, margins, native, objective, optimizers
 from wfjax.config import TuneConfig
 from wfjax.driver import Progress
 from wfjax.optimizers.base import sanitize
@@ -31,8 +31,10 @@ class Trajectory(NamedTuple):
         x, y: (T,) position, cm. theta: (T,) heading, rad.
         ranges: (T, num_rays) ranges read at pose t, cm.
         error: (T,) sensed wall distance - setpoint, cm.
-        omega: (T,) applied angular velocity (mean over the control period), rad/s.
-        omega_command: (T,) the controller's command, clamped to +-output_limit, rad/s.
+        turn_rate: (T,) the body's angular velocity, mean over the control period from t,
+            rad/s, + is counter-clockwise (REP 103).
+        u: (T,) the controller's output, clamped to +-output_limit, rad/s; the turn-rate
+            command is -u, so u > 0 turns the robot right, toward the followed wall.
         wall_distance: (T,) true distance from the robot centre to the nearest wall, cm.
         crashed: (T,) whether the body has touched a wall at or before t.
         progress: (T,) distance travelled along the followed wall, cm.
@@ -46,8 +48,8 @@ class Trajectory(NamedTuple):
     theta: np.ndarray
     ranges: np.ndarray
     error: np.ndarray
-    omega: np.ndarray
-    omega_command: np.ndarray
+    turn_rate: np.ndarray
+    u: np.ndarray
     wall_distance: np.ndarray
     crashed: np.ndarray
     progress: np.ndarray
@@ -336,10 +338,12 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
     configs = _check_many(configs)
     cfg = configs[0]
     shapes = np.zeros((len(configs), 3), np.float32)
-    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
-        # Compile the final scoring program on the other core while the run compiles and runs;
-        # its result (or its exception) is collected below.
+    model = margins.loop_model(cfg)
+    with concurrent.futures.ThreadPoolExecutor(max_workers=2) as pool:
+        # Compile the final scoring and margin programs on the other core while the run compiles
+        # and runs; their results (or exceptions) are collected below.
         warm_up = pool.submit(_final_scores, shapes, cfg)
+        warm_margins = pool.submit(margins.margins, shapes, model)
         with objective.precision_scope(cfg):
             # The unrolled ray cast (objective.nominal), but not with gradients: at an exact tie
             # of two walls the two forms of the cast's minimum share its derivative out differently.
@@ -350,8 +354,10 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
             obj = _with_spin_gather(obj, cfg)
             carry, histories, timing = driver.run(configs, obj, args, progress)
         warm_up.result()
+        warm_margins.result()
     best_gains = np.asarray(carry.best_gains)
     summaries, fitness, draws = _final_scores(best_gains, cfg)
+    loops = jax.device_get(margins.margins(best_gains.astype(np.float32), model))
     results = []
     for s, config in enumerate(configs):
         summary = {k: np.asarray(v)[s].item() for k, v in summaries._asdict().items()}
@@ -359,7 +365,8 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
             summary["nominal_fitness"] = summary["fitness"]
             summary["fitness"] = float(fitness[s])
         gains = tuple(float(g) for g in best_gains[s])
-        checks = diagnostics.diagnose(gains, summary["fitness"], draws[s], summary, config)
+        loop = type(loops)(*(v[s] for v in loops))
+        checks = diagnostics.diagnose(gains, summary["fitness"], draws[s], summary, config, loop)
         results.append(
             TuneResult(gains, summary["fitness"], histories[s], timing, config, summary, versions(), checks)
         )

@@ -176,10 +176,28 @@ def describe_diagnostics(d: dict) -> str:
     """One line: clamp fraction, heading RMS on the straights and the perturbation spread."""
     if not d:
         return "no diagnostics"
-    return (
+    line = (
         f"on the straights: turn command on its clamp {100 * d['clamp_fraction']:.1f}% of steps, "
         f"heading RMS {d['heading_rms_deg']:.1f} deg; gains moved by 1e-3: fitness "
         f"{100 * d['perturbation']:+.1f}% (median), |change| p90 {100 * d['perturbation_p90']:.1f}%"
+    )
+    if "phase_margin" not in d:  # a result written before the margins were reported
+        return line
+    return line + "\n" + describe_margins(d)
+
+
+def describe_margins(d: dict) -> str:
+    """One line: the linearised loop's margins (``wfjax.diagnostics``)."""
+
+    def show(value, fmt, unit):
+        return "none" if value is None else f"{value:{fmt}} {unit}"
+
+    return (
+        f"margins (linearised straight-wall loop): phase {show(d['phase_margin'], '.1f', 'deg')} at "
+        f"{show(d['crossover'], '.2f', 'rad/s')}, delay {show(d['delay_margin'], '.0f', 'ms')}, gain "
+        f"{show(d['gain_margin'], '+.1f', 'dB')} / {show(d['lower_gain_margin'], '+.1f', 'dB')} "
+        "(upper / lower), "
+        f"{'stable' if d['closed_loop_stable'] else 'UNSTABLE'}"
     )
 
 

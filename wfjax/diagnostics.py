@@ -13,6 +13,11 @@
   of the gains moved by up to ``PERTURBATION_SIZE`` (relative, uniform), scored in one call;
   ``perturbation_p90`` the 90th percentile of the absolute change. A fitness that moves by much
   more than the gains did belongs to a fragile (chaotic) run, not to the robot.
+- ``phase_margin`` (deg), ``crossover`` (rad/s), ``delay_margin`` (ms), ``gain_margin`` and
+  ``lower_gain_margin`` (dB), ``closed_loop_stable``: of the linearised straight-wall loop
+  (``wfjax.margins``: wheel lag, zero-order hold, derivative filter, latency). A warning below
+  ``PHASE_MARGIN_WARNING`` deg or a delay margin below ``DELAY_PERIODS_WARNING`` control
+  periods: such gains are lightly damped, and a little unmodelled latency destabilises them.
 """
 
 from __future__ import annotations
@@ -32,6 +37,8 @@ BOUND_TOLERANCE = 1e-3  # of the bound width
 CLAMP_WARNING = 0.01  # of the straight steps
 HEADING_WARNING_DEG = 5.0
 PERTURBATION_WARNING = 0.10
+PHASE_MARGIN_WARNING = 30.0  # deg, the usual floor (MATLAB's pidtune designs for 60)
+DELAY_PERIODS_WARNING = 2.0  # control periods
 NAMES = ("Kp", "Ki", "Kd")
 
 
@@ -70,7 +77,7 @@ def behaviour(traj, cfg) -> dict:
     if not straight.any():
         return {"clamp_fraction": float("nan"), "heading_rms_deg": float("nan"), "straight_steps": 0}
     limit = cfg.controller.output_limit
-    clamped = np.abs(np.asarray(traj.omega_command)) >= limit * (1 - CLAMP_TOLERANCE)
+    clamped = np.abs(np.asarray(traj.u)) >= limit * (1 - CLAMP_TOLERANCE)
     heading = heading_errors(traj, cfg)[straight]
     return {
         "clamp_fraction": float(clamped[straight].mean()),
@@ -113,17 +120,56 @@ def perturbation(fitness: float, draws: np.ndarray) -> dict:
     }
 
 
-def diagnose(gains, fitness: float, draws: np.ndarray, run, cfg) -> dict:
+def stability(margins_of_one) -> dict:
+    """The diagnostics' margin entries of one gain set's ``wfjax.margins.Margins`` (scalars):
+    None where there is no crossing (an infinite margin)."""
+    m = {k: float(v) for k, v in margins_of_one._asdict().items()}
+    finite = lambda v: v if math.isfinite(v) else None  # noqa: E731
+    return {
+        "phase_margin": finite(m["phase_margin"]),
+        "crossover": finite(m["crossover"]),
+        "delay_margin": finite(1e3 * m["delay_margin"]),
+        "gain_margin": finite(m["gain_margin"]),
+        "lower_gain_margin": finite(m["lower_gain_margin"]),
+    }
+
+
+def diagnose(gains, fitness: float, draws: np.ndarray, run, cfg, margins_of_one=None) -> dict:
     """All checks of one result, with ``warnings``: one line of advice for each that fails.
 
     Args:
         gains: (3,) the result's gains. fitness: its fitness. draws: (DRAWS,) fitness of its
             perturbed draws. run: its nominal run, as a Summary dict (what ``tune`` passes) or
             a Trajectory (``behaviour`` is then computed from the path). cfg: its TuneConfig.
+        margins_of_one: its ``wfjax.margins.Margins`` (scalars; computed here if None).
     """
+    from wfjax import margins
+
+    model = margins.loop_model(cfg)
+    if margins_of_one is None:
+        one = margins.margins(np.asarray([gains], np.float32), model)
+        margins_of_one = type(one)(*(v[0] for v in one))
     checks = behaviour(run, cfg) if hasattr(run, "theta") else summary_behaviour(run)
     out = {"at_bound": at_bound(gains, cfg), **checks, **perturbation(fitness, draws)}
+    out.update(stability(margins_of_one))
+    out["closed_loop_stable"] = margins.closed_loop_stable(gains, model)
     warnings = []
+    if not out["closed_loop_stable"]:
+        warnings.append(
+            "the linearised straight-wall loop is unstable (wfjax.margins): do not deploy these gains"
+        )
+    pm, dm = out["phase_margin"], out["delay_margin"]
+    if pm is not None and pm < PHASE_MARGIN_WARNING:
+        warnings.append(
+            f"phase margin {pm:.1f} deg (< {PHASE_MARGIN_WARNING:.0f}): lightly damped; "
+            "set [requirements] min_phase_margin or add controller.latency"
+        )
+    period_ms = 1e3 * cfg.simulation.dt
+    if dm is not None and dm < DELAY_PERIODS_WARNING * period_ms:
+        warnings.append(
+            f"delay margin {dm:.0f} ms (< {DELAY_PERIODS_WARNING:g} control periods = "
+            f"{DELAY_PERIODS_WARNING * period_ms:.0f} ms): a little latency destabilises the loop"
+        )
     for name, side in out["at_bound"].items():
         warnings.append(
             f"{name} is on the {side} bound of the search space: the optimum may lie beyond it "

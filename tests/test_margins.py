@@ -1,0 +1,116 @@
+"""wfjax.margins against python-control (its own ZOH discretisation and margins) and closed forms."""
+
+import dataclasses
+import math
+import warnings
+
+import chex
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+import wfjax
+from wfjax import diagnostics, margins
+
+control = pytest.importorskip("control", reason="the margin tests compare with python-control (test extra)")
+
+MODEL = margins.loop_model(wfjax.TuneConfig())
+TUNED = (0.37109, 0.09646, 0.28046)  # the default tune's result: 21 deg
+GAIN_SETS = np.array([TUNED, (0.3, 0.0, 0.3), (0.92, 0.086, 0.676), (0.15, 0.03, 0.25), (2.0, 0.5, 1.5)])
+
+
+def reference_loop(gains, model):
+    """L(z) built by python-control: c2d of the plant (v + x_s s) / (s^2 (tau s + 1)) by ZOH,
+    times the exported discrete PID law and z^-latency."""
+    t = model.dt
+    s = control.tf("s")
+    plant = control.c2d((model.speed + model.sensor_x * s) / (s**2 * (model.motor_tau * s + 1)), t, "zoh")
+    z = control.tf([1, 0], [1], t)
+    kp, ki, kd = gains
+    b = t / (model.derivative_filter + t)
+    law = kp + ki * t * z / (z - 1) + kd * b * (z - 1) / (t * (z - (1 - b)))
+    loop = law * plant
+    for _ in range(model.latency):
+        loop = loop / z
+    return loop
+
+
+def reference_margins(gains, model):
+    """(phase margin deg, its crossover, upper gain margin dB, lower gain margin dB) from
+    python-control's stability_margins (all crossings)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gm, pm, _, wpc, wgc, _ = control.stability_margins(reference_loop(gains, model), returnall=True)
+    keep = np.asarray(wpc) > margins.LOW_FREQUENCY  # wfjax's grid starts there
+    levels = 20 * np.log10(np.asarray(gm)[keep])
+    worst = int(np.argmin(pm))
+    upper = levels[levels > 0].min() if np.any(levels > 0) else math.inf
+    lower = levels[levels <= 0].max() if np.any(levels <= 0) else -math.inf
+    return pm[worst], wgc[worst], upper, lower
+
+
+@pytest.mark.parametrize("latency", [0, 1, 2])
+@pytest.mark.parametrize("sensor_x", [0.0, 4.0])
+def test_margins_match_python_control(latency, sensor_x):
+    model = MODEL._replace(latency=latency, sensor_x=sensor_x)
+    got = margins.margins(GAIN_SETS.astype(np.float32), model)
+    chex.assert_shape(list(got), (len(GAIN_SETS),))
+    for k, gains in enumerate(GAIN_SETS):
+        pm, wgc, upper, lower = reference_margins(gains, model)
+        assert float(got.phase_margin[k]) == pytest.approx(pm, abs=0.02), (k, gains)
+        assert float(got.crossover[k]) == pytest.approx(wgc, rel=1e-4)
+        assert float(got.delay_margin[k]) == pytest.approx(max(math.radians(pm), 0) / wgc, rel=1e-3, abs=1e-5)
+        assert float(got.gain_margin[k]) == pytest.approx(upper, abs=0.02)
+        assert float(got.lower_gain_margin[k]) == pytest.approx(lower, abs=0.02)
+
+
+@given(
+    kp=st.floats(0.02, 3.0), ki=st.floats(0.0, 1.0), kd=st.floats(0.0, 2.0),
+    tau=st.one_of(st.just(0.0), st.floats(1e-3, 0.2)), latency=st.integers(0, 3),
+)  # fmt: skip
+def test_closed_loop_stability_matches_python_control_poles(kp, ki, kd, tau, latency):
+    model = MODEL._replace(motor_tau=tau, latency=latency)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        poles = control.feedback(
+            control.minreal(reference_loop((kp, ki, kd), model), verbose=False), 1
+        ).poles()
+    radius = np.max(np.abs(poles))
+    if abs(radius - 1.0) > 1e-6:  # leave the marginal cases
+        assert margins.closed_loop_stable((kp, ki, kd), model) == (radius < 1.0)
+
+
+def test_a_pure_delay_lowers_the_phase_margin_by_crossover_times_delay():
+    # Closed form: z^-n keeps |L| (so the crossover) and subtracts n T w_c rad of phase.
+    base = margins.margins(np.array([TUNED], np.float32), MODEL)
+    for periods in (1, 2):
+        late = margins.margins(np.array([TUNED], np.float32), MODEL._replace(latency=periods))
+        assert float(late.crossover[0]) == pytest.approx(float(base.crossover[0]), rel=1e-5)
+        shift = math.degrees(periods * MODEL.dt * float(base.crossover[0]))
+        assert float(late.phase_margin[0]) == pytest.approx(float(base.phase_margin[0]) - shift, abs=1e-3)
+        left = max(float(base.delay_margin[0]) - periods * MODEL.dt, 0.0)  # 0 once unstable
+        assert float(late.delay_margin[0]) == pytest.approx(left, abs=1e-5)
+
+
+def test_bad_gains_and_no_crossing_are_defined_values():
+    got = margins.margins(np.array([[np.nan, 0.1, 0.1], [1e-9, 0.0, 0.0]], np.float32), MODEL)
+    assert float(got.phase_margin[0]) == -math.inf and float(got.delay_margin[0]) == 0.0
+    assert not np.any(np.isnan(np.asarray(list(got))))
+    # a gain so small that |L| < 1 over the whole grid: no gain crossover
+    assert float(got.phase_margin[1]) == math.inf
+
+
+def test_every_tune_reports_its_margins_and_warns_below_the_floor():
+    cfg = wfjax.TuneConfig()
+    d = diagnostics.diagnose(TUNED, 7.27, np.full(8, 7.27), {"straight_steps": 0}, cfg)
+    pm, _, upper, lower = reference_margins(np.float32(TUNED), margins.loop_model(cfg))
+    assert d["phase_margin"] == pytest.approx(pm, abs=0.02) and d["closed_loop_stable"]
+    assert d["gain_margin"] == pytest.approx(upper, abs=0.02) and d["lower_gain_margin"] == pytest.approx(
+        lower, abs=0.02
+    )
+    assert any(w.startswith("phase margin 21.0 deg (< 30)") for w in d["warnings"])
+    assert any(w.startswith("delay margin 69 ms (< 2 control periods = 100 ms)") for w in d["warnings"])
+    late = dataclasses.replace(cfg, controller=wfjax.ControllerConfig(latency=0.1))
+    d = diagnostics.diagnose(TUNED, 7.27, np.full(8, 7.27), {"straight_steps": 0}, late)
+    assert not d["closed_loop_stable"] and "unstable" in d["warnings"][0]

@@ -1,0 +1,204 @@
+"""Stability margins of the linearised straight-wall loop, vectorised over candidates in JAX.
+
+The loop, about driving parallel to a straight wall at the setpoint (wall on the right, heading
+error small; the fan's ray at -90 deg is the shortest, so the sensed range moves with the
+wall distance d one for one and with the heading by the sensor's forward offset x_s):
+
+    e = d + x_s theta          d' = v theta        theta' = omega = -lag(u)
+
+so from the controller's output u to the error e the plant is ``-(v + x_s s) / (s^2 (tau s +
+1))`` (``tau`` the wheels' lag), sampled with a zero-order hold at the control period T, and
+the loop gain is
+
+    L(z) = z^-latency C(z) (v G2(z) + x_s G1(z)),
+
+    G2 = T^2 (z + 1) / (2 (z - 1)^2) - tau T / (z - 1) + tau^2 (1 - p) / (z - p)
+    G1 = T / (z - 1) - tau (1 - p) / (z - p)
+    C  = kp + ki T z / (z - 1) + kd b (z - 1) / (T (z - a))
+
+(G2, G1: the ZOH samplings of 1 / (s^2 (tau s + 1)) and 1 / (s (tau s + 1)); C: the exported law)
+
+with ``p = exp(-T / tau)``, ``b = T / (derivative_filter + T)``, ``a = 1 - b``. The clamps
+are ignored (a small-signal model). The margins are read off ``L(e^{j w T})`` on a log grid of
+w in (``LOW_FREQUENCY``, pi / T), each crossing refined by bisection:
+
+- phase margin (deg) and crossover (rad/s): the smallest ``180 + angle L`` over the gain
+  crossovers (|L| = 1); delay margin (s): the smallest ``phase margin / crossover``;
+- gain margin (dB): ``-20 log10 |L|`` at the phase crossovers (angle L = -180 deg) where
+  |L| < 1 (how much the gain may grow); ``lower_gain_margin`` where |L| > 1 (negative dB: how
+  much it may shrink; the loop is conditionally stable, a triple integrator at low frequency).
+
+A margin with no crossing is ``inf`` (``-inf`` for the lower gain margin); never NaN.
+``closed_loop_stable`` checks the poles of the same loop in NumPy (host side, one gain set).
+Tested against python-control's ``c2d`` and ``stability_margins`` (tests/test_margins.py).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+LOW_FREQUENCY = 1e-2  # rad/s, the grid's lowest
+GRID = 1024  # log-spaced frequencies
+BISECTIONS = 40
+CROSSINGS = 6  # of each kind, the lowest in frequency, refined
+
+
+class LoopModel(NamedTuple):
+    """The linearised loop's constants (host floats): speed cm/s, motor_tau s, control period
+    dt s, derivative_filter s, sensor_x (the rays' origin ahead of the axle) cm, latency in
+    control periods."""
+
+    speed: float
+    motor_tau: float
+    dt: float
+    derivative_filter: float
+    sensor_x: float
+    latency: int
+
+
+class Margins(NamedTuple):
+    """(N,) arrays: phase_margin deg, crossover rad/s, delay_margin s, gain_margin dB,
+    lower_gain_margin dB."""
+
+    phase_margin: jax.Array
+    crossover: jax.Array
+    delay_margin: jax.Array
+    gain_margin: jax.Array
+    lower_gain_margin: jax.Array
+
+
+def loop_model(cfg) -> LoopModel:
+    """The LoopModel of a TuneConfig's robot, sensor and controller."""
+    from wfjax.sim.config import latency_periods
+
+    m = cfg.simulation
+    return LoopModel(
+        float(cfg.robot.speed),
+        float(cfg.robot.motor_tau),
+        float(m.dt),
+        float(cfg.controller.derivative_filter),
+        float(cfg.sensor.origin[0]),
+        latency_periods(cfg.controller.latency, m.dt),
+    )
+
+
+def frequency_response(gains, model: LoopModel, omega):
+    """L(e^{j omega T}) of (N, 3) gains (cm units) at (F,) or (N, F) frequencies rad/s: (N, F)."""
+    gains = jnp.asarray(gains)
+    w = jnp.asarray(omega, gains.dtype) * model.dt
+    half = jnp.exp(0.5j * w)
+    z = half * half
+    z_minus_1 = 2j * jnp.sin(0.5 * w) * half  # exact near w = 0, where z - 1 would cancel
+    z_plus_1 = 2.0 * jnp.cos(0.5 * w) * half
+    t, tau = model.dt, model.motor_tau
+    p = math.exp(-t / tau) if tau > 0 else 0.0
+    b = t / (model.derivative_filter + t)
+    a = 1.0 - b
+    g2 = t * t * z_plus_1 / (2.0 * z_minus_1**2) - tau * t / z_minus_1 + tau * tau * (1.0 - p) / (z - p)
+    g1 = t / z_minus_1 - tau * (1.0 - p) / (z - p)
+    plant = model.speed * g2 + model.sensor_x * g1
+    kp, ki, kd = gains[:, 0:1], gains[:, 1:2], gains[:, 2:3]
+    pid = kp + ki * t * z / z_minus_1 + kd * b * z_minus_1 / (t * (z - a))
+    return pid * plant * jnp.exp(-1j * model.latency * w)  # z^-latency
+
+
+def _crossings(mask, grid):
+    """The first ``CROSSINGS`` intervals of (N, F - 1) ``mask``: (lo, hi, valid), each (N, K)."""
+    rank = jnp.cumsum(mask, axis=1) - 1
+    index = jnp.stack([jnp.argmax(mask & (rank == k), axis=1) for k in range(CROSSINGS)], axis=1)
+    valid = jnp.take_along_axis(mask, index, 1)
+    return grid[index], grid[index + 1], valid
+
+
+@functools.partial(jax.jit, static_argnames="model")
+def margins(gains, model: LoopModel) -> Margins:
+    """The margins of (N, 3) gains (Kp, Ki, Kd in cm units) on ``model``; see the module doc."""
+    gains = jnp.asarray(gains)
+    dtype = gains.dtype
+    k = CROSSINGS
+    nyquist = math.pi / model.dt
+    grid = jnp.geomspace(LOW_FREQUENCY, nyquist * (1 - 1e-6), GRID).astype(dtype)
+    values = frequency_response(gains, model, grid)
+    magnitude, imag = jnp.abs(values), jnp.imag(values)
+    gain_lo, gain_hi, gain_cross = _crossings((magnitude[:, :-1] > 1) != (magnitude[:, 1:] > 1), grid)
+    phase_lo, phase_hi, phase_cross = _crossings((imag[:, :-1] > 0) != (imag[:, 1:] > 0), grid)
+
+    def sign(w):  # |L| - 1 on the gain crossings' half, Im L on the phase crossings'
+        value = frequency_response(gains, model, w)
+        return jnp.concatenate([jnp.abs(value[:, :k]) - 1.0, jnp.imag(value[:, k:])], axis=1) > 0
+
+    lo = jnp.concatenate([gain_lo, phase_lo], axis=1)
+    hi = jnp.concatenate([gain_hi, phase_hi], axis=1)
+    below = sign(lo)
+
+    def halve(_, bounds):  # bisection on log w, both kinds at once
+        lo, hi = bounds
+        mid = jnp.sqrt(lo * hi)
+        same = sign(mid) == below
+        return jnp.where(same, mid, lo), jnp.where(same, hi, mid)
+
+    lo, hi = jax.lax.fori_loop(0, BISECTIONS, halve, (lo, hi))
+    w = jnp.sqrt(lo * hi)
+    at = frequency_response(gains, model, w)
+    w_gain, at_gain, at_phase = w[:, :k], at[:, :k], at[:, k:]
+
+    phase = jnp.where(gain_cross, jnp.degrees(jnp.angle(-at_gain)), jnp.inf)  # 180 + angle L
+    worst = jnp.argmin(phase, axis=1)[:, None]
+    phase_margin = jnp.take_along_axis(phase, worst, 1)[:, 0]
+    crossover = jnp.where(jnp.isfinite(phase_margin), jnp.take_along_axis(w_gain, worst, 1)[:, 0], jnp.inf)
+    delay_margin = jnp.min(jnp.where(gain_cross, jnp.maximum(jnp.radians(phase), 0.0) / w_gain, jnp.inf), 1)
+
+    on_negative_axis = phase_cross & (jnp.real(at_phase) < 0)
+    level = -20.0 * jnp.log10(jnp.maximum(jnp.abs(at_phase), jnp.finfo(dtype).tiny))
+    gain_margin = jnp.min(jnp.where(on_negative_axis & (level > 0), level, jnp.inf), axis=1)
+    lower = jnp.max(jnp.where(on_negative_axis & (level <= 0), level, -jnp.inf), axis=1)
+    finite = jnp.all(jnp.isfinite(gains), axis=1)
+    worst_case = lambda v, bad: jnp.where(finite & ~jnp.isnan(v), v, bad)  # noqa: E731
+    return Margins(
+        worst_case(phase_margin, -jnp.inf),
+        worst_case(crossover, jnp.inf),
+        worst_case(delay_margin, 0.0),
+        worst_case(gain_margin, -jnp.inf),
+        worst_case(lower, 0.0),
+    )
+
+
+def closed_loop_poles(gains, model: LoopModel) -> np.ndarray:
+    """Poles (complex, NumPy float64) of the closed loop of one gain set (3,)."""
+    kp, ki, kd = (float(g) for g in gains)
+    t, tau = model.dt, model.motor_tau
+    p = math.exp(-t / tau) if tau > 0 else 0.0
+    b = t / (model.derivative_filter + t)
+    a = 1.0 - b
+    mul = np.polymul
+    one, zp, za = np.array([1.0, -1.0]), np.array([1.0, -p]), np.array([1.0, -a])
+    pid_num = np.polyadd(
+        np.polyadd(kp * mul(one, za), ki * t * mul([1.0, 0.0], za)), kd * b / t * mul(one, one)
+    )
+    pid_den = mul(one, za)
+    if abs(ki) * t <= 1e-12 * (abs(kp) + abs(kd) / t):
+        # a PD law (or an integral too small to matter): C's pole at z = 1 cancels with its
+        # numerator's zero there, which would otherwise leave a root on the unit circle
+        pid_num, pid_den = np.polyadd(kp * za, kd * b / t * one), za
+    g2 = np.polyadd(
+        np.polyadd(t * t / 2 * mul([1.0, 1.0], zp), -tau * t * mul(one, zp)),
+        tau * tau * (1 - p) * mul(one, one),
+    )
+    g1 = np.polyadd(t * mul(one, zp), -tau * (1 - p) * mul(one, one))
+    plant_num = np.polyadd(model.speed * g2, model.sensor_x * g1)
+    plant_den = mul(mul(one, one), zp)
+    shift = np.zeros(model.latency + 1)
+    shift[0] = 1.0
+    characteristic = np.polyadd(mul(mul(pid_den, plant_den), shift), mul(pid_num, plant_num))
+    return np.roots(characteristic)
+
+
+def closed_loop_stable(gains, model: LoopModel) -> bool:
+    """Whether every closed-loop pole lies inside the unit circle (with a 1e-9 margin)."""
+    return bool(np.max(np.abs(closed_loop_poles(gains, model))) < 1.0 - 1e-9)
