@@ -56,6 +56,8 @@ def test_margins_match_python_control(latency, sensor_x):
     model = MODEL._replace(latency=latency, sensor_x=sensor_x)
     got = margins.margins(GAIN_SETS.astype(np.float32), model)
     chex.assert_shape(list(got), (len(GAIN_SETS),))
+    # the host's NumPy float64 run of the same code (a result's diagnostics) agrees
+    chex.assert_trees_all_close(margins.margins_numpy(GAIN_SETS, model), got, rtol=1e-4, atol=1e-3)
     for k, gains in enumerate(GAIN_SETS):
         pm, wgc, upper, lower = reference_margins(gains, model)
         assert float(got.phase_margin[k]) == pytest.approx(pm, abs=0.02), (k, gains)

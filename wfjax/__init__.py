@@ -25,6 +25,7 @@ from wfjax.api import (
 )
 from wfjax.config import TuneConfig, load_config
 from wfjax.devices import device_count, enable_compilation_cache, use_cpu_cores
+from wfjax.margins import RequirementsConfig
 from wfjax.optimizers.aca import ACAConfig
 from wfjax.optimizers.acor import ACORConfig
 from wfjax.optimizers.adam import AdamConfig
@@ -50,6 +51,7 @@ __all__ = [
     "History",
     "MMASConfig",
     "RobotConfig",
+    "RequirementsConfig",
     "RobustConfig",
     "SensorConfig",
     "SimulationConfig",

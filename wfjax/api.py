@@ -338,12 +338,10 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
     configs = _check_many(configs)
     cfg = configs[0]
     shapes = np.zeros((len(configs), 3), np.float32)
-    model = margins.loop_model(cfg)
-    with concurrent.futures.ThreadPoolExecutor(max_workers=2) as pool:
-        # Compile the final scoring and margin programs on the other core while the run compiles
-        # and runs; their results (or exceptions) are collected below.
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
+        # Compile the final scoring program on the other core while the run compiles and runs;
+        # its result (or its exception) is collected below.
         warm_up = pool.submit(_final_scores, shapes, cfg)
-        warm_margins = pool.submit(margins.margins, shapes, model)
         with objective.precision_scope(cfg):
             # The unrolled ray cast (objective.nominal), but not with gradients: at an exact tie
             # of two walls the two forms of the cast's minimum share its derivative out differently.
@@ -354,14 +352,13 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
             obj = _with_spin_gather(obj, cfg)
             carry, histories, timing = driver.run(configs, obj, args, progress)
         warm_up.result()
-        warm_margins.result()
     best_gains = np.asarray(carry.best_gains)
     summaries, fitness, draws = _final_scores(best_gains, cfg)
-    loops = jax.device_get(margins.margins(best_gains.astype(np.float32), model))
+    loops = margins.margins_numpy(best_gains, margins.loop_model(cfg))
     results = []
     for s, config in enumerate(configs):
         summary = {k: np.asarray(v)[s].item() for k, v in summaries._asdict().items()}
-        if cfg.robust.samples:  # fitness is the robust aggregate; summary the nominal run
+        if cfg.robust.samples or cfg.requirements.active:  # fitness: robust or penalised; summary nominal
             summary["nominal_fitness"] = summary["fitness"]
             summary["fitness"] = float(fitness[s])
         gains = tuple(float(g) for g in best_gains[s])
@@ -393,7 +390,7 @@ def _final_scores(gains, cfg):
     draws = diagnostics.perturbed_gains(gains).reshape(-1, 3)
     batch = np.concatenate([gains, draws])
     summaries = summarize(batch, cfg)
-    fitness = evaluate(batch, cfg) if cfg.robust.samples else summaries.fitness
+    fitness = evaluate(batch, cfg) if cfg.robust.samples or cfg.requirements.active else summaries.fitness
     n = gains.shape[0]
     summaries = jax.tree_util.tree_map(lambda a: a[:n], summaries)
     return summaries, fitness[:n], fitness[n:].reshape(n, -1)

@@ -2,9 +2,10 @@
 
 It is assembled from sections that live beside their code: the simulator's
 (``wfjax.sim.config``), the search space (``wfjax.optimizers.encoding``), one per registered
-optimiser (``wfjax.optimizers.*``, a field of the optimiser's name) and robust tuning
-(``wfjax.robust``). Every section checks itself when built (``wfjax.checks``); a bad value
-raises ``ValueError`` naming the field, the value and what is allowed, and
+optimiser (``wfjax.optimizers.*``, a field of the optimiser's name), robust tuning
+(``wfjax.robust``) and stability requirements (``wfjax.margins``). Every section checks
+itself when built (``wfjax.checks``); a bad value raises ``ValueError`` naming the field, the
+value and what is allowed, and
 ``dataclasses.replace`` re-runs the checks. Units: cm, s, rad.
 """
 
@@ -21,6 +22,7 @@ import numpy as np
 
 from wfjax import files, optimizers
 from wfjax.checks import fail, integer
+from wfjax.margins import RequirementsConfig
 from wfjax.optimizers.encoding import EncodingConfig
 from wfjax.robust import RobustConfig
 from wfjax.sim import course as _course
@@ -35,6 +37,7 @@ SECTIONS: dict[str, type] = {
     "encoding": EncodingConfig,
     **optimizers.sections(),
     "robust": RobustConfig,
+    "requirements": RequirementsConfig,
 }
 """Section name -> its dataclass; each is a field of ``TuneConfig``."""
 

@@ -147,7 +147,7 @@ def diagnose(gains, fitness: float, draws: np.ndarray, run, cfg, margins_of_one=
 
     model = margins.loop_model(cfg)
     if margins_of_one is None:
-        one = margins.margins(np.asarray([gains], np.float32), model)
+        one = margins.margins_numpy(np.asarray([gains]), model)
         margins_of_one = type(one)(*(v[0] for v in one))
     checks = behaviour(run, cfg) if hasattr(run, "theta") else summary_behaviour(run)
     out = {"at_bound": at_bound(gains, cfg), **checks, **perturbation(fitness, draws)}

@@ -29,7 +29,9 @@ w in (``LOW_FREQUENCY``, pi / T), each crossing refined by bisection:
   much it may shrink; the loop is conditionally stable, a triple integrator at low frequency).
 
 A margin with no crossing is ``inf`` (``-inf`` for the lower gain margin); never NaN.
-``closed_loop_stable`` checks the poles of the same loop in NumPy (host side, one gain set).
+``margins`` runs in JAX (traceable: the ``[requirements]`` constraint), ``margins_numpy`` the
+same code in NumPy float64 (a result's diagnostics: no compile); ``closed_loop_stable``
+checks the poles of the same loop in NumPy (host side, one gain set).
 Tested against python-control's ``c2d`` and ``stability_margins`` (tests/test_margins.py).
 """
 
@@ -37,6 +39,7 @@ from __future__ import annotations
 
 import functools
 import math
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax
@@ -44,9 +47,67 @@ import jax.numpy as jnp
 import numpy as np
 
 LOW_FREQUENCY = 1e-2  # rad/s, the grid's lowest
-GRID = 1024  # log-spaced frequencies
-BISECTIONS = 40
-CROSSINGS = 6  # of each kind, the lowest in frequency, refined
+GRID = 256  # log-spaced frequencies
+BISECTIONS = 24
+MAX_VIOLATION = 10.0  # per requirement, in units of the requirement
+CROSSINGS = 4  # of each kind, the lowest in frequency, refined
+
+
+@dataclass(frozen=True)
+class RequirementsConfig:
+    """Stability requirements every optimiser enforces (0: none). ``min_phase_margin`` (deg),
+    ``min_gain_margin`` (dB, both ways: the upper gain margin at least this and the lower one
+    at most minus this), ``min_delay_margin`` (s), of the linearised straight-wall loop
+    (this module). A candidate that misses any scores above every candidate that meets them
+    all (``penalized``): feasibility first, then fitness."""
+
+    min_phase_margin: float = 0.0
+    min_gain_margin: float = 0.0
+    min_delay_margin: float = 0.0
+
+    def __post_init__(self):
+        from wfjax.checks import number
+
+        number("requirements.min_phase_margin", self.min_phase_margin, 0.0, 90.0, high_open=True)
+        number("requirements.min_gain_margin", self.min_gain_margin, 0.0, 60.0)
+        number("requirements.min_delay_margin", self.min_delay_margin, 0.0, 10.0)
+
+    @property
+    def active(self) -> bool:
+        return self.min_phase_margin > 0 or self.min_gain_margin > 0 or self.min_delay_margin > 0
+
+
+def violation(m: Margins, requirements: RequirementsConfig) -> jax.Array:
+    """(N,) how far margins ``m`` miss ``requirements``: the sum of each shortfall relative to
+    its requirement, 0 where all are met, at most ``MAX_VIOLATION`` per requirement (never
+    NaN or inf)."""
+    r = requirements
+    total = jnp.zeros_like(m.phase_margin)
+
+    def short(value, need):
+        gap = jnp.clip((need - value) / need, 0.0, MAX_VIOLATION)
+        return jnp.where(jnp.isnan(gap), MAX_VIOLATION, gap)
+
+    if r.min_phase_margin > 0:
+        total = total + short(m.phase_margin, r.min_phase_margin)
+    if r.min_delay_margin > 0:
+        total = total + short(m.delay_margin, r.min_delay_margin)
+    if r.min_gain_margin > 0:
+        total = (
+            total + short(m.gain_margin, r.min_gain_margin) + short(-m.lower_gain_margin, r.min_gain_margin)
+        )
+    return total
+
+
+def penalized(fitness, gains, model: LoopModel, requirements: RequirementsConfig, worst) -> jax.Array:
+    """(N,) ``fitness`` where ``gains`` meet ``requirements``, else ``worst (1 + violation)``:
+    with ``worst`` the largest fitness a run can score, every infeasible candidate ranks below
+    every feasible one, and the infeasible ones by how far they miss (a dominating penalty:
+    every optimiser, ranking or not, then needs nothing of its own)."""
+    if not requirements.active:
+        return fitness
+    miss = violation(margins(gains, model), requirements)
+    return jnp.where(miss > 0, worst * (1.0 + miss), fitness).astype(fitness.dtype)
 
 
 class LoopModel(NamedTuple):
@@ -88,16 +149,17 @@ def loop_model(cfg) -> LoopModel:
     )
 
 
-def frequency_response(gains, model: LoopModel, omega):
-    """L(e^{j omega T}) of (N, 3) gains (cm units) at (F,) or (N, F) frequencies rad/s: (N, F)."""
-    gains = jnp.asarray(gains)
-    w = jnp.asarray(omega, gains.dtype) * model.dt
-    half = jnp.exp(0.5j * w)
+def frequency_response(gains, model: LoopModel, omega, xp=jnp):
+    """L(e^{j omega T}) of (N, 3) gains (cm units) at (F,) or (N, F) frequencies rad/s: (N, F).
+    ``xp``: the array module (``jax.numpy``, or ``numpy`` on the host)."""
+    gains = xp.asarray(gains)
+    w = xp.asarray(omega, gains.dtype) * model.dt
+    half = xp.exp(0.5j * w)
     z = half * half
-    z_minus_1 = 2j * jnp.sin(0.5 * w) * half  # exact near w = 0, where z - 1 would cancel
-    z_plus_1 = 2.0 * jnp.cos(0.5 * w) * half
-    t, tau = model.dt, model.motor_tau
-    p = math.exp(-t / tau) if tau > 0 else 0.0
+    z_minus_1 = 2j * xp.sin(0.5 * w) * half  # exact near w = 0, where z - 1 would cancel
+    z_plus_1 = 2.0 * xp.cos(0.5 * w) * half
+    t, tau = model.dt, model.motor_tau  # floats, or traced () arrays inside margins
+    p = xp.where(tau > 0, xp.exp(-t / xp.where(tau > 0, tau, 1.0)), 0.0)
     b = t / (model.derivative_filter + t)
     a = 1.0 - b
     g2 = t * t * z_plus_1 / (2.0 * z_minus_1**2) - tau * t / z_minus_1 + tau * tau * (1.0 - p) / (z - p)
@@ -105,66 +167,90 @@ def frequency_response(gains, model: LoopModel, omega):
     plant = model.speed * g2 + model.sensor_x * g1
     kp, ki, kd = gains[:, 0:1], gains[:, 1:2], gains[:, 2:3]
     pid = kp + ki * t * z / z_minus_1 + kd * b * z_minus_1 / (t * (z - a))
-    return pid * plant * jnp.exp(-1j * model.latency * w)  # z^-latency
+    return pid * plant * xp.exp(-1j * model.latency * w)  # z^-latency
 
 
-def _crossings(mask, grid):
+def _crossings(mask, grid, xp):
     """The first ``CROSSINGS`` intervals of (N, F - 1) ``mask``: (lo, hi, valid), each (N, K)."""
-    rank = jnp.cumsum(mask, axis=1) - 1
-    index = jnp.stack([jnp.argmax(mask & (rank == k), axis=1) for k in range(CROSSINGS)], axis=1)
-    valid = jnp.take_along_axis(mask, index, 1)
+    rank = xp.cumsum(mask, axis=1) - 1
+    index = xp.stack([xp.argmax(mask & (rank == k), axis=1) for k in range(CROSSINGS)], axis=1)
+    valid = xp.take_along_axis(mask, index, 1)
     return grid[index], grid[index + 1], valid
 
 
-@functools.partial(jax.jit, static_argnames="model")
 def margins(gains, model: LoopModel) -> Margins:
-    """The margins of (N, 3) gains (Kp, Ki, Kd in cm units) on ``model``; see the module doc."""
+    """The margins of (N, 3) gains (Kp, Ki, Kd in cm units) on ``model``, in JAX (traceable,
+    for constraints); see the module doc. One compiled program per batch shape and latency:
+    the model's numbers are traced."""
     gains = jnp.asarray(gains)
+    numbers = jnp.asarray(model[:5], gains.dtype)
+    return _jitted(gains, numbers, model.latency)
+
+
+def margins_numpy(gains, model: LoopModel) -> Margins:
+    """``margins`` on the host in NumPy float64, the same code (no compile): a result's
+    diagnostics."""
+    with np.errstate(all="ignore"):
+        return _margins(np.asarray(gains, np.float64), model, np)
+
+
+@functools.partial(jax.jit, static_argnames="latency")
+def _jitted(gains, numbers, latency: int) -> Margins:
+    return _margins(gains, LoopModel(*numbers, latency), jnp)
+
+
+def _margins(gains, model: LoopModel, xp) -> Margins:
     dtype = gains.dtype
     k = CROSSINGS
-    nyquist = math.pi / model.dt
-    grid = jnp.geomspace(LOW_FREQUENCY, nyquist * (1 - 1e-6), GRID).astype(dtype)
-    values = frequency_response(gains, model, grid)
-    magnitude, imag = jnp.abs(values), jnp.imag(values)
-    gain_lo, gain_hi, gain_cross = _crossings((magnitude[:, :-1] > 1) != (magnitude[:, 1:] > 1), grid)
-    phase_lo, phase_hi, phase_cross = _crossings((imag[:, :-1] > 0) != (imag[:, 1:] > 0), grid)
+    nyquist = xp.pi / model.dt
+    fraction = xp.linspace(0.0, 1.0, GRID, dtype=dtype)
+    low = math.log(LOW_FREQUENCY)
+    grid = xp.exp(low + fraction * (xp.log(nyquist * (1 - 1e-6)) - low))
+    values = frequency_response(gains, model, grid, xp)
+    magnitude, imag = xp.abs(values), xp.imag(values)
+    gain_lo, gain_hi, gain_cross = _crossings((magnitude[:, :-1] > 1) != (magnitude[:, 1:] > 1), grid, xp)
+    phase_lo, phase_hi, phase_cross = _crossings((imag[:, :-1] > 0) != (imag[:, 1:] > 0), grid, xp)
 
     def sign(w):  # |L| - 1 on the gain crossings' half, Im L on the phase crossings'
-        value = frequency_response(gains, model, w)
-        return jnp.concatenate([jnp.abs(value[:, :k]) - 1.0, jnp.imag(value[:, k:])], axis=1) > 0
+        value = frequency_response(gains, model, w, xp)
+        return xp.concatenate([xp.abs(value[:, :k]) - 1.0, xp.imag(value[:, k:])], axis=1) > 0
 
-    lo = jnp.concatenate([gain_lo, phase_lo], axis=1)
-    hi = jnp.concatenate([gain_hi, phase_hi], axis=1)
+    lo = xp.concatenate([gain_lo, phase_lo], axis=1)
+    hi = xp.concatenate([gain_hi, phase_hi], axis=1)
     below = sign(lo)
 
     def halve(_, bounds):  # bisection on log w, both kinds at once
         lo, hi = bounds
-        mid = jnp.sqrt(lo * hi)
+        mid = xp.sqrt(lo * hi)
         same = sign(mid) == below
-        return jnp.where(same, mid, lo), jnp.where(same, hi, mid)
+        return xp.where(same, mid, lo), xp.where(same, hi, mid)
 
-    lo, hi = jax.lax.fori_loop(0, BISECTIONS, halve, (lo, hi))
-    w = jnp.sqrt(lo * hi)
-    at = frequency_response(gains, model, w)
+    if xp is np:
+        for i in range(BISECTIONS):
+            lo, hi = halve(i, (lo, hi))
+    else:
+        lo, hi = jax.lax.fori_loop(0, BISECTIONS, halve, (lo, hi))
+    w = xp.sqrt(lo * hi)
+    at = frequency_response(gains, model, w, xp)
     w_gain, at_gain, at_phase = w[:, :k], at[:, :k], at[:, k:]
 
-    phase = jnp.where(gain_cross, jnp.degrees(jnp.angle(-at_gain)), jnp.inf)  # 180 + angle L
-    worst = jnp.argmin(phase, axis=1)[:, None]
-    phase_margin = jnp.take_along_axis(phase, worst, 1)[:, 0]
-    crossover = jnp.where(jnp.isfinite(phase_margin), jnp.take_along_axis(w_gain, worst, 1)[:, 0], jnp.inf)
-    delay_margin = jnp.min(jnp.where(gain_cross, jnp.maximum(jnp.radians(phase), 0.0) / w_gain, jnp.inf), 1)
+    phase = xp.where(gain_cross, xp.degrees(xp.angle(-at_gain)), xp.inf)  # 180 + angle L
+    worst = xp.argmin(phase, axis=1)[:, None]
+    phase_margin = xp.take_along_axis(phase, worst, 1)[:, 0]
+    crossover = xp.where(xp.isfinite(phase_margin), xp.take_along_axis(w_gain, worst, 1)[:, 0], xp.inf)
+    delay_margin = xp.min(xp.where(gain_cross, xp.maximum(xp.radians(phase), 0.0) / w_gain, xp.inf), 1)
 
-    on_negative_axis = phase_cross & (jnp.real(at_phase) < 0)
-    level = -20.0 * jnp.log10(jnp.maximum(jnp.abs(at_phase), jnp.finfo(dtype).tiny))
-    gain_margin = jnp.min(jnp.where(on_negative_axis & (level > 0), level, jnp.inf), axis=1)
-    lower = jnp.max(jnp.where(on_negative_axis & (level <= 0), level, -jnp.inf), axis=1)
-    finite = jnp.all(jnp.isfinite(gains), axis=1)
-    worst_case = lambda v, bad: jnp.where(finite & ~jnp.isnan(v), v, bad)  # noqa: E731
+    on_negative_axis = phase_cross & (xp.real(at_phase) < 0)
+    level = -20.0 * xp.log10(xp.maximum(xp.abs(at_phase), xp.finfo(dtype).tiny))
+    gain_margin = xp.min(xp.where(on_negative_axis & (level > 0), level, xp.inf), axis=1)
+    lower = xp.max(xp.where(on_negative_axis & (level <= 0), level, -xp.inf), axis=1)
+    finite = xp.all(xp.isfinite(gains), axis=1)
+    worst_case = lambda v, bad: xp.where(finite & ~xp.isnan(v), v, bad)  # noqa: E731
     return Margins(
-        worst_case(phase_margin, -jnp.inf),
-        worst_case(crossover, jnp.inf),
+        worst_case(phase_margin, -xp.inf),
+        worst_case(crossover, xp.inf),
         worst_case(delay_margin, 0.0),
-        worst_case(gain_margin, -jnp.inf),
+        worst_case(gain_margin, -xp.inf),
         worst_case(lower, 0.0),
     )
 

@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wfjax import devices, robust, sim
+from wfjax import devices, margins, robust, sim
 
 
 class Objective(NamedTuple):
@@ -52,6 +52,8 @@ class Objective(NamedTuple):
         spin_gather: gather the devices' fitness with ``wfjax.native.gather`` (the optimisers'
             calls, set by ``api.tune_many`` and ``api.minimize_seeds``; the program must run
             under ``native.running``).
+        requirements: ``(LoopModel, RequirementsConfig)`` when ``[requirements]`` is active:
+            the fitness is then ``wfjax.margins.penalized`` (nominal, robust); else None.
     """
 
     kind: str
@@ -61,13 +63,22 @@ class Objective(NamedTuple):
     fn: Callable | None = None
     devices: int = 0
     spin_gather: bool = False
+    requirements: tuple | None = None
 
     def fitness(self, gains: jax.Array, args) -> jax.Array:
         """(N, 3) gains -> (N,) fitness, lower is better; traceable."""
         n = gains.shape[0]
         count = self.devices or None
         padded = devices.pad_candidates(gains, devices.padded_size(n, count))
-        return devices.map_candidates(self._block_fitness, padded, args, count, self.spin_gather)[:n]
+        out = devices.map_candidates(self._block_fitness, padded, args, count, self.spin_gather)[:n]
+        if self.requirements is None:
+            return out
+        model, requirements = self.requirements
+        if self.kind == "nominal":
+            worst = sim.worst_fitness(args[0], self.static)
+        else:  # the largest over the scenarios
+            worst = jnp.max(jax.vmap(lambda p: sim.worst_fitness(p, self.static))(args[0]))
+        return margins.penalized(out, gains, model, requirements, worst)
 
     def _block_fitness(self, gains, args):
         """Fitness of one device's block of candidates."""
@@ -190,7 +201,14 @@ def nominal(cfg, key=None, batch: int | None = None, unrolled_cast: bool = False
         x64 = jax.config.jax_enable_x64
         key = _default_key(cfg.sensor.noise_seed, x64, devices.device_count(), count)
     static = static._replace(unrolled_cast=unrolled_cast)
-    return Objective("nominal", static, devices=count), (params, key)
+    return Objective("nominal", static, devices=count, requirements=_requirements(cfg)), (params, key)
+
+
+def _requirements(cfg) -> tuple | None:
+    """``Objective.requirements`` of a TuneConfig: None unless ``[requirements]`` is active."""
+    if not cfg.requirements.active:
+        return None
+    return margins.loop_model(cfg), cfg.requirements
 
 
 def from_config(
@@ -206,7 +224,8 @@ def from_config(
     stacked, static, keys = _robust_args(cfg, count)
     static = static._replace(unrolled_cast=unrolled_cast)
     aggregate, alpha = cfg.robust.aggregate, float(cfg.robust.cvar_alpha)
-    return Objective("robust", static, aggregate, alpha, devices=count), (stacked, keys)
+    objective = Objective("robust", static, aggregate, alpha, devices=count, requirements=_requirements(cfg))
+    return objective, (stacked, keys)
 
 
 def from_function(fn: Callable, batch: int | None = None) -> tuple[Objective, tuple]:

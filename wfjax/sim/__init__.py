@@ -15,7 +15,7 @@ Example::
 """
 
 from wfjax.sim.params import RolloutStatic, SimParams, plant_substeps, sim_params, wall_arrays
-from wfjax.sim.rollout import LANES, Summary, Trace, rollout, rollouts
+from wfjax.sim.rollout import LANES, Summary, Trace, rollout, rollouts, worst_fitness
 
 __all__ = [
     "LANES",
@@ -28,4 +28,5 @@ __all__ = [
     "rollouts",
     "sim_params",
     "wall_arrays",
+    "worst_fitness",
 ]

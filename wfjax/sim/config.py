@@ -166,7 +166,8 @@ class RobotConfig:
     each wheel's angular speed is limited to ``max_wheel_speed`` (rad/s) and follows its
     command with a first-order lag of time constant ``motor_tau`` (s; 0 = ideal wheels).
     The default 0.05 s is the speed response of a small geared DC motor under its driver's
-    speed loop (tens of ms)."""
+    speed loop (tens of ms). At the defaults the wheel limit never binds: the fastest wheel
+    command is (speed + output_limit wheel_base / 2) / wheel_radius = 11.4 rad/s < 15."""
 
     wheel_base: float = 10.0
     wheel_radius: float = 3.5

@@ -129,6 +129,13 @@ def worst_step_cost(p: SimParams, static: RolloutStatic):
     return _step_cost(static.objective, worst_error, duration)
 
 
+def worst_fitness(p: SimParams, static: RolloutStatic):
+    """The largest fitness a run can score (a crash on the first step and no progress)."""
+    c_worst = worst_step_cost(p, static)
+    worst = p.crash_weight * c_worst + p.stall_weight * c_worst
+    return jnp.sqrt(worst) if static.objective == "rmse" else worst
+
+
 def _nearest_followed(distance, p: SimParams):
     """(num_walls,) one-hot of the followed wall closest to the robot (``distance`` may be squared)."""
     masked = jnp.where(p.followed > 0, distance, jnp.inf)
@@ -515,10 +522,10 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
         shortfall = jnp.clip(1.0 - final.progress / jnp.where(target > 0, target, 1.0), 0.0, 1.0)
         shortfall = jnp.where(target > 0, shortfall, 0.0)
         fitness = final.cost / steps + p.stall_weight * c_worst * shortfall
-        worst = crash_cost + p.stall_weight * c_worst
+        worst = worst_fitness(p, static)
         objective = final.objective / jnp.maximum(final.alive_steps, 1.0)
         if static.objective == "rmse":
-            fitness, worst, objective = jnp.sqrt(fitness), jnp.sqrt(worst), jnp.sqrt(objective)
+            fitness, objective = jnp.sqrt(fitness), jnp.sqrt(objective)
         fitness = jnp.where(valid & jnp.isfinite(fitness), fitness, worst)
         return Summary(
             fitness=fitness,

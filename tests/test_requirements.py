@@ -1,0 +1,76 @@
+"""[requirements]: stability margins enforced by a dominating penalty (wfjax.margins.penalized)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import wfjax
+from wfjax import margins
+
+TUNED = (0.37109, 0.09646, 0.28046)  # phase margin 21.04 deg, delay margin 69 ms
+DAMPED = (0.2115, 0.1501, 0.2334)  # 30.4 deg, 120 ms
+# The default objective's worst fitness, by hand: c_worst = max(100 - 20, 20)^2 = 6400 cm^2,
+# (crash_weight 2 + stall_weight 1) x 6400.
+WORST = 3 * 6400.0
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("min_phase_margin", 90.0, r"requirements.min_phase_margin=90.0 is invalid"),
+        ("min_gain_margin", -1.0, r"requirements.min_gain_margin=-1.0 is invalid"),
+        ("min_delay_margin", float("nan"), r"requirements.min_delay_margin=nan is invalid"),
+    ],
+)
+def test_requirements_are_checked_when_built(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        wfjax.RequirementsConfig(**{field: value})
+
+
+def test_feasible_gains_keep_their_fitness_and_infeasible_ones_rank_below_every_run():
+    cfg = wfjax.TuneConfig(requirements=wfjax.RequirementsConfig(min_phase_margin=25.0, min_delay_margin=0.1))
+    gains = np.array([DAMPED, TUNED, (np.nan, 0.1, 0.1)])
+    got = wfjax.evaluate(gains, cfg)
+    nominal = wfjax.evaluate(gains, wfjax.TuneConfig())
+    assert got[0] == nominal[0]  # meets both: untouched, to the bit
+    m = margins.margins_numpy(gains[1:2], margins.loop_model(cfg))
+    miss = (25.0 - m.phase_margin[0]) / 25.0 + (0.1 - m.delay_margin[0]) / 0.1  # hand-worked shortfalls
+    assert got[1] == pytest.approx(WORST * (1 + miss), rel=1e-4)
+    assert got[1] > WORST >= nominal.max()
+    # NaN gains: phase margin -inf (its shortfall capped), delay margin 0 (a shortfall of 1)
+    assert got[2] == pytest.approx(WORST * (1 + margins.MAX_VIOLATION + 1), rel=1e-6)
+
+
+def test_the_robust_aggregate_is_penalised_too():
+    robust = wfjax.RobustConfig(samples=2, speed_jitter=0.1)
+    req = wfjax.RequirementsConfig(min_phase_margin=25.0)
+    got = wfjax.evaluate(np.array([DAMPED, TUNED]), wfjax.TuneConfig(robust=robust, requirements=req))
+    free = wfjax.evaluate(np.array([DAMPED, TUNED]), wfjax.TuneConfig(robust=robust))
+    assert got[0] == free[0] and got[1] > WORST
+
+
+def test_a_tune_with_requirements_meets_them(tmp_path):
+    toml = tmp_path / "req.toml"
+    toml.write_text("generations = 80\n[requirements]\nmin_phase_margin = 30.0\nmin_delay_margin = 0.1\n")
+    cfg = wfjax.load_config(toml)
+    result = wfjax.tune(cfg)
+    d = result.diagnostics
+    assert d["phase_margin"] >= 30.0 and d["delay_margin"] >= 100.0 and d["closed_loop_stable"]
+    assert result.fitness == float(wfjax.evaluate(result.gains, cfg)[0])
+    assert result.fitness == result.summary["nominal_fitness"] < WORST
+    assert not any("phase margin" in w for w in d["warnings"])
+    reloaded = wfjax.TuneResult.from_dict(json_roundtrip(result))
+    assert reloaded.config.requirements == cfg.requirements
+
+
+def json_roundtrip(result):
+    import json
+
+    return json.loads(json.dumps(result.to_dict()))
+
+
+def test_requirements_off_is_the_nominal_objective():
+    assert not wfjax.TuneConfig().requirements.active
+    cfg = dataclasses.replace(wfjax.TuneConfig(), requirements=wfjax.RequirementsConfig())
+    assert wfjax.evaluate(TUNED, cfg)[0] == wfjax.evaluate(TUNED, wfjax.TuneConfig())[0]
