@@ -90,3 +90,46 @@ def test_impossible_jitter_is_reported():
 def test_robust_config_errors(field, value, message):
     with pytest.raises(ValueError, match=message):
         wfjax.RobustConfig(**{field: value})
+
+
+def test_the_robot_preset_varies_the_robot_within_its_bounds():
+    cfg = wfjax.TuneConfig(robust=wfjax.RobustConfig(preset="robot"))
+    assert cfg.robust.samples == 16 and cfg.robust.motor_tau_jitter == 0.3  # filled by the preset
+    scenarios = _robust.scenarios(cfg)
+    tau = np.array([s.robot.motor_tau for s in scenarios])
+    base = np.array([s.robot.wheel_base for s in scenarios])
+    origin = np.array([s.sensor.origin for s in scenarios])
+    assert np.all(np.abs(tau / 0.05 - 1) <= 0.3) and np.std(tau) > 0
+    assert np.all(np.abs(base / 10.0 - 1) <= 0.05) and np.std(base) > 0
+    assert np.all(np.abs(origin) <= 1.0) and np.std(origin) > 0
+    # a field set by hand wins over the preset's
+    mine = wfjax.RobustConfig(preset="robot", samples=4, wheel_base_jitter=0.01)
+    assert mine.samples == 4 and mine.wheel_base_jitter == 0.01 and mine.speed_jitter == 0.1
+    # the robot's stream is its own: the start and speed draws are those without it
+    plain = dataclasses.replace(ROBUST, samples=3)
+    robot = dataclasses.replace(plain, motor_tau_jitter=0.2, origin_jitter=(1.0, 0.5))
+    with_robot = _robust.scenarios(wfjax.TuneConfig(robust=robot))
+    without = _robust.scenarios(wfjax.TuneConfig(robust=plain))
+    assert [s.course.start for s in with_robot] == [s.course.start for s in without]
+    assert [s.robot.speed for s in with_robot] == [s.robot.speed for s in without]
+
+
+def test_a_varied_robot_scores_as_each_scenario_alone():
+    robust = wfjax.RobustConfig(preset="robot", samples=4, aggregate="worst")
+    cfg = wfjax.TuneConfig(robust=robust, simulation=SIM64)
+    per = np.array([wfjax.evaluate(CALM, s) for s in _robust.scenarios(cfg)])
+    np.testing.assert_allclose(wfjax.evaluate(CALM, cfg), per.max(0), rtol=1e-9)
+    assert np.ptp(per[:, 0]) > 0  # the robots differ
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("preset", "rover", r"robust.preset='rover' is invalid"),
+        ("motor_tau_jitter", 1.0, r"robust.motor_tau_jitter=1.0 is invalid"),
+        ("origin_jitter", (1.0,), r"robust.origin_jitter=\(1.0,\) is invalid"),
+    ],
+)
+def test_robot_jitter_errors(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        wfjax.RobustConfig(**{field: value})

@@ -35,7 +35,15 @@ class RobustConfig:
     default start moved uniformly by up to ``start_jitter`` (dx cm, dy cm, dtheta rad), at
     the robot's speed times a uniform factor in [1 - ``speed_jitter``, 1 + ``speed_jitter``],
     with its own sensor-noise draw when ``sensor.noise_std`` > 0. Scenarios are drawn from
-    ``seed`` when the configuration is used, the same for every candidate."""
+    ``seed`` when the configuration is used, the same for every candidate.
+
+    The robot itself can vary too (uncertainty of the robot you tune for): each scenario's
+    ``robot.motor_tau`` times a uniform factor in [1 - ``motor_tau_jitter``, 1 +
+    ``motor_tau_jitter``], ``robot.wheel_base`` likewise by ``wheel_base_jitter``, and
+    ``sensor.origin`` moved uniformly by up to ``origin_jitter`` (dx cm, dy cm); drawn from a
+    stream of their own, so turning them on leaves the start and speed draws as they were.
+    ``preset = "robot"`` is one line for a robot you have not measured closely: ``PRESETS``
+    fills each of these fields (and ``samples``) that is left at its default."""
 
     samples: int = 0
     courses: tuple = ()
@@ -44,8 +52,16 @@ class RobustConfig:
     aggregate: str = "mean"
     cvar_alpha: float = 0.2
     seed: int = 0
+    motor_tau_jitter: float = 0.0
+    wheel_base_jitter: float = 0.0
+    origin_jitter: tuple = (0.0, 0.0)
+    preset: str = "none"
 
     def __post_init__(self):
+        choice("robust.preset", self.preset, tuple(PRESETS))
+        for name, value in PRESETS[self.preset].items():
+            if getattr(self, name) == getattr(RobustConfig, name):
+                object.__setattr__(self, name, value)
         integer("robust.samples", self.samples, 0, 4096)
         courses = tuple(self.courses)
         for k, name in enumerate(courses):
@@ -60,15 +76,53 @@ class RobustConfig:
         choice("robust.aggregate", self.aggregate, AGGREGATES)
         number("robust.cvar_alpha", self.cvar_alpha, 0.0, 1.0, low_open=True)
         integer("robust.seed", self.seed, 0, 2**32 - 1)
+        number("robust.motor_tau_jitter", self.motor_tau_jitter, 0.0, 1.0, high_open=True)
+        number("robust.wheel_base_jitter", self.wheel_base_jitter, 0.0, 1.0, high_open=True)
+        try:
+            origin = tuple(float(v) for v in self.origin_jitter)
+        except (TypeError, ValueError):
+            origin = ()
+        if len(origin) != 2 or not all(math.isfinite(v) and v >= 0 for v in origin):
+            fail("robust.origin_jitter", self.origin_jitter, "two finite numbers >= 0 (dx cm, dy cm)")
+        object.__setattr__(self, "origin_jitter", origin)
+
+
+# robust.preset -> the fields it fills (where left at their defaults)
+PRESETS = {
+    "none": {},
+    # a robot whose numbers are known to a few per cent: 16 scenarios of the configured course,
+    # start +-2 cm / +-2 cm / +-0.05 rad, speed +-10%, wheel lag +-30%, wheel base +-5%, sensor
+    # mount +-1 cm each way
+    "robot": {
+        "samples": 16,
+        "start_jitter": (2.0, 2.0, 0.05),
+        "speed_jitter": 0.1,
+        "motor_tau_jitter": 0.3,
+        "wheel_base_jitter": 0.05,
+        "origin_jitter": (1.0, 1.0),
+    },
+}
 
 
 def scenarios(cfg) -> list:
     """The ``cfg.robust.samples`` scenario configurations, drawn from ``cfg.robust.seed``."""
     robust = cfg.robust
     rng = np.random.default_rng(robust.seed)
+    robot_rng = np.random.default_rng([robust.seed, 1])  # the robot's own stream
     names = robust.courses or (None,)
     out = []
     for s in range(robust.samples):
+        tau_factor, base_factor = 1.0 + np.array([robust.motor_tau_jitter, robust.wheel_base_jitter]) * (
+            robot_rng.uniform(-1.0, 1.0, 2)
+        )
+        origin = np.asarray(cfg.sensor.origin) + robot_rng.uniform(-1.0, 1.0, 2) * np.asarray(
+            robust.origin_jitter
+        )
+        varied = {
+            "motor_tau": cfg.robot.motor_tau * float(tau_factor),
+            "wheel_base": cfg.robot.wheel_base * float(base_factor),
+        }
+        sensor = dataclasses.replace(cfg.sensor, origin=tuple(origin.tolist()))
         name = names[s % len(names)]
         course = cfg.course if name is None else type(cfg.course)(preset=name)
         base = dataclasses.replace(cfg, course=course, robust=type(robust)())
@@ -78,11 +132,16 @@ def scenarios(cfg) -> list:
             pose = start + rng.uniform(-1.0, 1.0, 3) * np.asarray(robust.start_jitter)
             factor = 1.0 + robust.speed_jitter * rng.uniform(-1.0, 1.0)
             robot = dataclasses.replace(
-                cfg.robot, speed=min(speed * factor, cfg.robot.max_wheel_speed * cfg.robot.wheel_radius)
+                cfg.robot,
+                speed=min(speed * factor, cfg.robot.max_wheel_speed * cfg.robot.wheel_radius),
+                **varied,
             )
             try:
                 scenario = dataclasses.replace(
-                    base, course=dataclasses.replace(course, start=tuple(pose.tolist())), robot=robot
+                    base,
+                    course=dataclasses.replace(course, start=tuple(pose.tolist())),
+                    robot=robot,
+                    sensor=sensor,
                 )
             except ValueError:
                 continue  # the jitter put the robot outside the room or against a wall
@@ -122,7 +181,21 @@ def stacked_params(cfg):
     """(SimParams with a leading scenario axis S, RolloutStatic, (S,) noise keys) of a
     TuneConfig's scenarios, in ``cfg.simulation.precision``."""
     built = [sim.sim_params(s, dtype=cfg.simulation.precision) for s in scenarios(cfg)]
-    static = built[0][1]
+    # One program for all scenarios: what only a static switch can express must agree (an
+    # offset sensor's and the small-turn carry's switches where the robot varies).
+    static = built[0][1]._replace(
+        offset_sensor=any(b[1].offset_sensor for b in built),
+        small_turns=all(b[1].small_turns for b in built),
+    )
+    if any(
+        b[1]._replace(offset_sensor=static.offset_sensor, small_turns=static.small_turns) != static
+        for b in built
+    ):
+        fail(
+            "robust",
+            cfg.robust,
+            "scenarios that share the simulator's static settings (steps, latency, lag on/off)",
+        )
     num_walls = max(p.wall_start.shape[0] for p, _ in built)
     padded = [_pad_walls(jax.device_get(p), num_walls) for p, _ in built]
     stacked = jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *padded)

@@ -1,0 +1,120 @@
+"""Do tuned gains transfer to robots they were not tuned on? Held-out robots and latency.
+
+    python benchmarks/transfer.py [--seeds N] [--robots N] [--json PATH]
+
+Tunes the default ACA four ways: ``nominal`` (the default config), ``margins``
+(``[requirements]`` phase margin 30 deg, delay margin 100 ms), ``robust`` (``robust.preset =
+"robot"``: 16 scenarios, wheel lag +-30%, wheel base +-5%, speed +-10%, sensor mount +-1 cm,
+start jitter) and ``robust + margins``. Then scores each result on ``--robots`` robots drawn from
+the same distribution as the robot preset with a seed none of them saw (held out), and on the
+nominal robot with 0, 1 and 2 control periods of latency. Ratios are against the result's own
+nominal fitness (the default robot, no latency). Prints a Markdown table (medians over seeds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import wfjax
+
+wfjax.use_cpu_cores()
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+from wfjax import objective, sim  # noqa: E402
+
+MARGINS = wfjax.RequirementsConfig(min_phase_margin=30.0, min_delay_margin=0.1)
+VARIANTS = {
+    "nominal": {},
+    "margins": {"requirements": MARGINS},
+    "robust": {"robust": wfjax.RobustConfig(preset="robot")},
+    "robust + margins": {"robust": wfjax.RobustConfig(preset="robot"), "requirements": MARGINS},
+}
+HELD_OUT_SEED = 20261217
+
+
+def per_robot(gains: np.ndarray, robots: int) -> np.ndarray:
+    """(R, N) nominal-objective fitness of (N, 3) gains on ``robots`` held-out robots."""
+    held = wfjax.TuneConfig(robust=wfjax.RobustConfig(preset="robot", samples=robots, seed=HELD_OUT_SEED))
+    with objective.precision_scope(held):
+        obj, (stacked, keys) = objective.from_config(held, batch=len(gains))
+        run = jax.jit(
+            lambda g: jax.lax.map(
+                lambda pk: sim.rollouts(g, pk[0], obj.static, pk[1]).fitness, (stacked, keys)
+            )
+        )
+        return np.asarray(run(np.asarray(gains, np.float32)))
+
+
+def with_latency(gains: np.ndarray, periods: int) -> np.ndarray:
+    cfg = wfjax.TuneConfig(controller=wfjax.ControllerConfig(latency=periods * 0.05))
+    return wfjax.evaluate(gains, cfg)
+
+
+def run(seeds: int, robots: int) -> list[dict]:
+    rows = []
+    for name, fields in VARIANTS.items():
+        cfg = dataclasses.replace(wfjax.TuneConfig(), **fields)
+        start = time.perf_counter()
+        results = wfjax.tune_seeds(cfg, list(range(seeds)))
+        seconds = time.perf_counter() - start
+        gains = np.array([r.gains for r in results])
+        nominal = wfjax.evaluate(gains, wfjax.TuneConfig())
+        held = per_robot(gains, robots) / nominal
+        latency = [with_latency(gains, k) / nominal for k in (1, 2)]
+        rows.append(
+            {
+                "variant": name,
+                "nominal_fitness": float(np.median(nominal)),
+                "held_out_median": float(np.median(np.median(held, axis=0))),
+                "held_out_p90": float(np.median(np.quantile(held, 0.9, axis=0))),
+                "held_out_worst": float(np.median(held.max(axis=0))),
+                "latency_1": float(np.median(latency[0])),
+                "latency_2": float(np.median(latency[1])),
+                "phase_margin": float(np.median([r.diagnostics["phase_margin"] for r in results])),
+                "delay_margin_ms": float(np.median([r.diagnostics["delay_margin"] for r in results])),
+                "gains": gains.tolist(),
+                "tune_seconds": seconds,
+            }
+        )
+        print(json.dumps(rows[-1]), flush=True)
+    return rows
+
+
+def table(rows) -> str:
+    lines = [
+        "| tuned | nominal fitness | held-out robots: median / p90 / worst | latency 1 / 2 periods "
+        "| PM deg | DM ms |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['variant']} | {r['nominal_fitness']:.3f} | {r['held_out_median']:.3f} / "
+            f"{r['held_out_p90']:.3f} / {r['held_out_worst']:.3f} | {r['latency_1']:.2f} / "
+            f"{r['latency_2']:.2f} | {r['phase_margin']:.1f} | {r['delay_margin_ms']:.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--robots", type=int, default=200)
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    rows = run(args.seeds, args.robots)
+    print(table(rows))
+    if args.json:
+        from machine import cpu_name
+
+        payload = {"cpu": cpu_name(), "devices": wfjax.device_count(), "seeds": args.seeds, "rows": rows}
+        args.json.write_text(json.dumps(payload, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
