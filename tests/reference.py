@@ -152,6 +152,7 @@ def rollout(gains, cfg):
     blend = m.dt / (c.derivative_filter + m.dt)
     alive = True
     arc = arc_position(x, y)
+    previous = (x, y)
     progress = cost = objective = true_sq = effort = 0.0
     alive_steps = lost_steps = 0
     for t in range(m.steps):
@@ -162,8 +163,10 @@ def rollout(gains, cfg):
             delta = new_arc - arc
             if loop > 0:
                 delta -= loop * round(delta / loop)
-            progress += delta
+            driven = math.hypot(x - previous[0], y - previous[1])  # no more than the robot drove
+            progress += min(max(delta, -driven), driven)
         arc = new_arc
+        previous = (x, y)
         error = sensed(x, y, theta) - c.setpoint
         integral = min(max(integral + error * m.dt, -c.integral_limit), c.integral_limit)
         derivative += blend * ((error - previous_error) / m.dt - derivative)

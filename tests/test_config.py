@@ -17,6 +17,12 @@ BAD_FIELDS = [
     ),
     (wfjax.RobotConfig, "wheel_radius", -1.0, "robot.wheel_radius=-1.0"),
     (wfjax.RobotConfig, "body_radius", float("nan"), "robot.body_radius=nan"),
+    (
+        wfjax.RobotConfig,
+        "body_radius",
+        6.0,
+        r"robot.body_radius=6.0 is invalid: must be >= 6.103 cm, the reach",
+    ),
     (wfjax.RobotConfig, "speed", float("inf"), "robot.speed=inf"),
     (wfjax.RobotConfig, "speed", "fast", "robot.speed='fast'"),
     (
@@ -167,7 +173,7 @@ def test_course_validation():
 def test_start_pose_is_checked_against_the_walls():
     inside_but_close = wfjax.CourseConfig(start=(50.0, 3.0, 0.0))
     with pytest.raises(
-        ValueError, match=r"farther than robot.body_radius = 6.0 cm from every wall \(it is 3 cm"
+        ValueError, match=r"farther than robot.body_radius = 6.5 cm from every wall \(it is 3 cm"
     ):
         wfjax.TuneConfig(course=inside_but_close)
     outside = wfjax.CourseConfig(start=(150.0, 150.0, 0.0))  # in the L's missing quarter

@@ -28,11 +28,13 @@ def with_sim(cfg=DEFAULT, **kwargs):
 
 
 def test_good_gains_follow_a_full_lap_without_collision():
-    tr = wfjax.simulate(GOOD_GAINS, DEFAULT)
+    tr = wfjax.simulate(GOOD_GAINS, with_sim(steps=1000))  # 1000 cm driven, an 800 cm loop
     s = tr.summary
     loop = float(np.linalg.norm(tr.walls[:, 1] - tr.walls[:, 0], axis=1).sum())
     assert not s["crashed"] and s["lost_steps"] == 0
     assert s["progress"] >= loop  # more than one lap: all five inner corners and the outer one
+    # progress never exceeds the distance driven (it used to jump across the inner corners)
+    assert s["progress"] <= np.hypot(np.diff(tr.x), np.diff(tr.y)).sum() + 1.0
     assert not tr.crashed.any()
     assert tr.wall_distance.min() > DEFAULT.robot.body_radius
     # No failure: the fitness is exactly the objective, the paper's eq. (18), plus the effort.
@@ -430,7 +432,7 @@ def test_no_tunnelling_through_walls_at_any_step(integrator, dt, speed):
         robot=wfjax.RobotConfig(speed=speed),
         simulation=wfjax.SimulationConfig(dt=dt, steps=40, integrator=integrator, precision="float64"),
     )
-    assert wfjax.sim.sim_params(cfg)[1].substeps >= math.ceil(speed * dt / 3.0)
+    assert wfjax.sim.sim_params(cfg)[1].substeps >= math.ceil(speed * dt / (0.5 * cfg.robot.body_radius))
     tr = wfjax.simulate((0.0, 0.0, 0.0), cfg)
     assert tr.summary["crashed"]
     room = cfg.geometry.walls[:, 0, :]

@@ -111,9 +111,13 @@ def test_default_tune_finishes_a_lap_without_collision_for_seeds_0_to_4():
     lap = wfjax.lap_length(cfg)
     hand_picked = float(wfjax.evaluate((0.3, 0.0, 0.3), cfg)[0])
     results = wfjax.tune_seeds(cfg, range(5))
-    for result in results:
+    # 800 steps drive 800 cm; the lap along the wall needs longer (outer corners add drive, no wall)
+    longer = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, steps=1000))
+    laps = wfjax.summarize(np.array([r.gains for r in results]), longer)
+    for k, result in enumerate(results):
         assert not result.summary["crashed"] and result.summary["lost_steps"] == 0, result.seed
-        assert result.summary["progress"] >= lap, result.seed
+        assert result.summary["progress"] >= 0.85 * lap, result.seed
+        assert not laps.crashed[k] and laps.progress[k] >= lap, result.seed
     # The median beats the hand-picked gain set; the paper's ACA can stagnate above it on a
     # seed (seed 3 does: its visibility never evaporates).
     assert np.median([r.fitness for r in results]) < hand_picked

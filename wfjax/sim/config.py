@@ -162,7 +162,9 @@ def _simple_path(name: str, pts, closed: bool) -> None:
 @dataclass(frozen=True)
 class RobotConfig:
     """The paper's differential-drive robot: ``wheel_base`` L = 10 cm, ``wheel_radius``
-    R = 3.5 cm; ``body_radius`` (cm) for collisions; constant forward ``speed`` (cm/s);
+    R = 3.5 cm; ``body_radius`` (cm), the collision disc, which must contain the wheels (their
+    rims reach hypot(L / 2, R) = 6.10 cm from the centre; default 6.5); constant forward
+    ``speed`` (cm/s);
     each wheel's angular speed is limited to ``max_wheel_speed`` (rad/s) and follows its
     command with a first-order lag of time constant ``motor_tau`` (s; 0 = ideal wheels).
     The default 0.05 s is the speed response of a small geared DC motor under its driver's
@@ -171,7 +173,7 @@ class RobotConfig:
 
     wheel_base: float = 10.0
     wheel_radius: float = 3.5
-    body_radius: float = 6.0
+    body_radius: float = 6.5
     speed: float = 20.0
     max_wheel_speed: float = 15.0
     motor_tau: float = 0.05
@@ -183,6 +185,14 @@ class RobotConfig:
         number("robot.speed", self.speed, 0.0, low_open=True)
         number("robot.max_wheel_speed", self.max_wheel_speed, 0.0, low_open=True)
         number("robot.motor_tau", self.motor_tau, 0.0, 10.0)
+        reach = math.hypot(0.5 * self.wheel_base, self.wheel_radius)
+        if self.body_radius < reach:
+            fail(
+                "robot.body_radius",
+                self.body_radius,
+                f">= {reach:.4g} cm, the reach of the wheels (hypot(wheel_base / 2, wheel_radius)), "
+                "so that the collision disc contains them",
+            )
         if self.speed / self.wheel_radius > self.max_wheel_speed:
             fail(
                 "robot.max_wheel_speed",

@@ -42,7 +42,8 @@ class Summary(NamedTuple):
         effort: mean squared turn command over those steps, (rad/s)^2.
         true_mse: mean of (true wall distance - setpoint)^2 before any collision, cm^2.
         crashed: whether the body touched a wall. crash_step: first such step (steps if none).
-        lost_steps: steps on which every ray missed. progress: along the followed wall, cm.
+        lost_steps: steps on which every ray missed. progress: along the followed wall, cm,
+            each step's at most the chord the robot drove (so never more than it drove).
         straight_steps: steps before any collision on the straights (robot centre farther
             than ``STRAIGHT_CLEARANCE`` cm from every wall end point).
         clamp_fraction: of those, the fraction whose turn command sat on its +-output_limit
@@ -102,6 +103,8 @@ class _Carry(NamedTuple):
     delayed: tuple | None
     alive: jax.Array
     arc: jax.Array
+    # (x, y) at the previous control step, cm: a step's progress is at most the chord driven
+    previous: tuple
     progress: jax.Array
     cost: jax.Array
     objective: jax.Array
@@ -422,6 +425,7 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
         (error0,) * static.delay if static.delay else None,  # the readings before the start
         jnp.array(True),
         _arc_position(_nearest_followed(dist0, p), along0, p),
+        (x0, y0),
         zero,
         zero,
         zero,
@@ -450,7 +454,11 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
         alive = carry.alive & (wall_distance > p.body_radius)
         nearest = _nearest_followed(distance_sq, p)
         arc = _arc_position(nearest, along, p)
-        progress = carry.progress + jnp.where(alive, _unwrap(arc - carry.arc, p.loop_length), 0.0)
+        # Along the followed wall, but never more than the robot drove: where the nearest wall
+        # changes (an inner corner) the closest point jumps ahead of the robot.
+        chord = jnp.sqrt((carry.x - carry.previous[0]) ** 2 + (carry.y - carry.previous[1]) ** 2)
+        advance = jnp.clip(_unwrap(arc - carry.arc, p.loop_length), -chord, chord)
+        progress = carry.progress + jnp.where(alive, advance, 0.0)
         cos_heading, sin_heading = _heading_cs(carry, static)
         if sensed is not None:
             ranges = None
@@ -499,6 +507,7 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
             delayed,
             alive,
             arc,
+            (carry.x, carry.y),
             progress,
             cost=carry.cost + jnp.where(alive, step_cost, crash_cost),
             objective=carry.objective + live * error_cost,
