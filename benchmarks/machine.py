@@ -15,3 +15,13 @@ def cpu_name() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+def write_rows(path, rows: list, **fields) -> None:
+    """A benchmark's rows as JSON at ``path``, with the CPU, the JAX device count and ``fields``."""
+    import json
+
+    import jax
+
+    payload = {"cpu": cpu_name(), "devices": jax.device_count(), **fields, "rows": rows}
+    Path(path).write_text(json.dumps(payload, indent=1) + "\n")

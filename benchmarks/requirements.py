@@ -99,10 +99,9 @@ def main() -> None:
     rows = run(args.optimizers.split(","), args.seeds)
     print(table(rows))
     if args.json:
-        from machine import cpu_name
+        from machine import write_rows
 
-        payload = {"cpu": cpu_name(), "devices": wfjax.device_count(), "seeds": args.seeds, "rows": rows}
-        args.json.write_text(json.dumps(payload, indent=1) + "\n")
+        write_rows(args.json, rows, seeds=args.seeds)
 
 
 if __name__ == "__main__":

@@ -7,8 +7,9 @@ Tunes the default ACA four ways: ``nominal`` (the default config), ``margins``
 "robot"``: 16 scenarios, wheel lag +-30%, wheel base +-5%, speed +-10%, sensor mount +-1 cm,
 start jitter) and ``robust + margins``. Then scores each result on ``--robots`` robots drawn from
 the same distribution as the robot preset with a seed none of them saw (held out), and on the
-nominal robot with 0, 1 and 2 control periods of latency. Ratios are against the result's own
-nominal fitness (the default robot, no latency). Prints a Markdown table (medians over seeds).
+nominal robot with 1 and 2 control periods of latency. Ratios are against the result's own
+nominal fitness (the default robot, no latency); the absolute held-out fitness compares the
+variants on the same robots. Prints a Markdown table (medians over seeds).
 """
 
 from __future__ import annotations
@@ -65,7 +66,8 @@ def run(seeds: int, robots: int) -> list[dict]:
         seconds = time.perf_counter() - start
         gains = np.array([r.gains for r in results])
         nominal = wfjax.evaluate(gains, wfjax.TuneConfig())
-        held = per_robot(gains, robots) / nominal
+        absolute = per_robot(gains, robots)
+        held = absolute / nominal
         latency = [with_latency(gains, k) / nominal for k in (1, 2)]
         rows.append(
             {
@@ -74,6 +76,8 @@ def run(seeds: int, robots: int) -> list[dict]:
                 "held_out_median": float(np.median(np.median(held, axis=0))),
                 "held_out_p90": float(np.median(np.quantile(held, 0.9, axis=0))),
                 "held_out_worst": float(np.median(held.max(axis=0))),
+                "held_out_fitness_median": float(np.median(np.median(absolute, axis=0))),
+                "held_out_fitness_worst": float(np.median(absolute.max(axis=0))),
                 "latency_1": float(np.median(latency[0])),
                 "latency_2": float(np.median(latency[1])),
                 "phase_margin": float(np.median([r.diagnostics["phase_margin"] for r in results])),
@@ -88,13 +92,14 @@ def run(seeds: int, robots: int) -> list[dict]:
 
 def table(rows) -> str:
     lines = [
-        "| tuned | nominal fitness | held-out robots: median / p90 / worst | latency 1 / 2 periods "
-        "| PM deg | DM ms |",
-        "|---|---:|---:|---:|---:|---:|",
+        "| tuned | nominal fitness | held-out fitness: median / worst | held-out / nominal: median / "
+        "p90 / worst | latency 1 / 2 periods (x nominal) | PM deg | DM ms |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['variant']} | {r['nominal_fitness']:.3f} | {r['held_out_median']:.3f} / "
+            f"| {r['variant']} | {r['nominal_fitness']:.3f} | {r['held_out_fitness_median']:.2f} / "
+            f"{r['held_out_fitness_worst']:.1f} | {r['held_out_median']:.3f} / "
             f"{r['held_out_p90']:.3f} / {r['held_out_worst']:.3f} | {r['latency_1']:.2f} / "
             f"{r['latency_2']:.2f} | {r['phase_margin']:.1f} | {r['delay_margin_ms']:.0f} |"
         )
@@ -110,10 +115,9 @@ def main() -> None:
     rows = run(args.seeds, args.robots)
     print(table(rows))
     if args.json:
-        from machine import cpu_name
+        from machine import write_rows
 
-        payload = {"cpu": cpu_name(), "devices": wfjax.device_count(), "seeds": args.seeds, "rows": rows}
-        args.json.write_text(json.dumps(payload, indent=1) + "\n")
+        write_rows(args.json, rows, seeds=args.seeds)
 
 
 if __name__ == "__main__":
