@@ -17,12 +17,6 @@ BAD_FIELDS = [
     ),
     (wfjax.RobotConfig, "wheel_radius", -1.0, "robot.wheel_radius=-1.0"),
     (wfjax.RobotConfig, "body_radius", float("nan"), "robot.body_radius=nan"),
-    (
-        wfjax.RobotConfig,
-        "body_radius",
-        6.0,
-        r"robot.body_radius=6.0 is invalid: must be >= 6.103 cm, the reach",
-    ),
     (wfjax.RobotConfig, "speed", float("inf"), "robot.speed=inf"),
     (wfjax.RobotConfig, "speed", "fast", "robot.speed='fast'"),
     (

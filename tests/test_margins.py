@@ -116,3 +116,14 @@ def test_every_tune_reports_its_margins_and_warns_below_the_floor():
     late = dataclasses.replace(cfg, controller=wfjax.ControllerConfig(latency=0.1))
     d = diagnostics.diagnose(TUNED, 7.27, np.full(8, 7.27), {"straight_steps": 0}, late)
     assert not d["closed_loop_stable"] and "unstable" in d["warnings"][0]
+
+
+def test_a_footprint_inside_the_wheels_is_reported():
+    old = dataclasses.replace(wfjax.TuneConfig(), robot=wfjax.RobotConfig(body_radius=6.0))  # older results
+    d = diagnostics.diagnose(TUNED, 7.27, np.full(8, 7.27), {"straight_steps": 0}, old)
+    assert d["warnings"][0] == (
+        "robot.body_radius = 6 cm is inside the wheels' reach (6.10 cm): "
+        "collisions are checked for a disc the wheels stick out of"
+    )
+    d = diagnostics.diagnose(TUNED, 7.27, np.full(8, 7.27), {"straight_steps": 0}, wfjax.TuneConfig())
+    assert not any("reach" in w for w in d["warnings"])

@@ -154,6 +154,12 @@ def diagnose(gains, fitness: float, draws: np.ndarray, run, cfg, margins_of_one=
     out.update(stability(margins_of_one))
     out["closed_loop_stable"] = margins.closed_loop_stable(gains, model)
     warnings = []
+    robot = cfg.robot
+    if robot.body_radius < robot.wheel_reach:
+        warnings.append(
+            f"robot.body_radius = {robot.body_radius:g} cm is inside the wheels' reach "
+            f"({robot.wheel_reach:.2f} cm): collisions are checked for a disc the wheels stick out of"
+        )
     if not out["closed_loop_stable"]:
         warnings.append(
             "the linearised straight-wall loop is unstable (wfjax.margins): do not deploy these gains"

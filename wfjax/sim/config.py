@@ -162,9 +162,10 @@ def _simple_path(name: str, pts, closed: bool) -> None:
 @dataclass(frozen=True)
 class RobotConfig:
     """The paper's differential-drive robot: ``wheel_base`` L = 10 cm, ``wheel_radius``
-    R = 3.5 cm; ``body_radius`` (cm), the collision disc, which must contain the wheels (their
-    rims reach hypot(L / 2, R) = 6.10 cm from the centre; default 6.5); constant forward
-    ``speed`` (cm/s);
+    R = 3.5 cm; ``body_radius`` (cm), the collision disc, which should contain the wheels
+    (``wheel_reach``: their rims reach hypot(L / 2, R) = 6.10 cm from the centre; default 6.5;
+    a smaller one is accepted, so that older results load, and every result says so in its
+    diagnostics); constant forward ``speed`` (cm/s);
     each wheel's angular speed is limited to ``max_wheel_speed`` (rad/s) and follows its
     command with a first-order lag of time constant ``motor_tau`` (s; 0 = ideal wheels).
     The default 0.05 s is the speed response of a small geared DC motor under its driver's
@@ -178,6 +179,11 @@ class RobotConfig:
     max_wheel_speed: float = 15.0
     motor_tau: float = 0.05
 
+    @property
+    def wheel_reach(self) -> float:
+        """How far the wheels' rims reach from the centre, cm: hypot(wheel_base / 2, wheel_radius)."""
+        return math.hypot(0.5 * self.wheel_base, self.wheel_radius)
+
     def __post_init__(self):
         number("robot.wheel_base", self.wheel_base, 0.0, low_open=True)
         number("robot.wheel_radius", self.wheel_radius, 0.0, low_open=True)
@@ -185,14 +191,6 @@ class RobotConfig:
         number("robot.speed", self.speed, 0.0, low_open=True)
         number("robot.max_wheel_speed", self.max_wheel_speed, 0.0, low_open=True)
         number("robot.motor_tau", self.motor_tau, 0.0, 10.0)
-        reach = math.hypot(0.5 * self.wheel_base, self.wheel_radius)
-        if self.body_radius < reach:
-            fail(
-                "robot.body_radius",
-                self.body_radius,
-                f">= {reach:.4g} cm, the reach of the wheels (hypot(wheel_base / 2, wheel_radius)), "
-                "so that the collision disc contains them",
-            )
         if self.speed / self.wheel_radius > self.max_wheel_speed:
             fail(
                 "robot.max_wheel_speed",
