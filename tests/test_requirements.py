@@ -74,3 +74,24 @@ def test_requirements_off_is_the_nominal_objective():
     assert not wfjax.TuneConfig().requirements.active
     cfg = dataclasses.replace(wfjax.TuneConfig(), requirements=wfjax.RequirementsConfig())
     assert wfjax.evaluate(TUNED, cfg)[0] == wfjax.evaluate(TUNED, wfjax.TuneConfig())[0]
+
+
+def test_a_result_that_misses_its_requirements_says_which():
+    from wfjax import diagnostics
+
+    req = wfjax.RequirementsConfig(min_phase_margin=25.0, min_gain_margin=6.5, min_delay_margin=0.1)
+    cfg = wfjax.TuneConfig(requirements=req)
+    d = diagnostics.diagnose(TUNED, 7.27, np.full(8, 7.27), {"straight_steps": 0}, cfg)
+    assert d["requirements_met"] is False
+    assert (
+        "requirements not met: phase margin 21.0 deg < 25; delay margin 69 ms < 100; "
+        "gain margin +6.2 dB < +6.5" in d["warnings"]
+    )
+    d = diagnostics.diagnose(
+        DAMPED,
+        7.6,
+        np.full(8, 7.6),
+        {"straight_steps": 0},
+        wfjax.TuneConfig(requirements=wfjax.RequirementsConfig(min_phase_margin=30.0, min_delay_margin=0.1)),
+    )
+    assert d["requirements_met"] is True and not any("requirements" in w for w in d["warnings"])

@@ -134,6 +134,27 @@ def stability(margins_of_one) -> dict:
     }
 
 
+def unmet_requirements(d: dict, requirements) -> list[str]:
+    """The ``[requirements]`` that a result's margin entries (``stability``) miss, as text."""
+    r = requirements
+    missed = []
+
+    def low(value, need):  # None: no crossing, which no requirement misses
+        return value is not None and value < need
+
+    if r.min_phase_margin > 0 and low(d["phase_margin"], r.min_phase_margin):
+        missed.append(f"phase margin {d['phase_margin']:.1f} deg < {r.min_phase_margin:g}")
+    if r.min_delay_margin > 0 and low(d["delay_margin"], 1e3 * r.min_delay_margin):
+        missed.append(f"delay margin {d['delay_margin']:.0f} ms < {1e3 * r.min_delay_margin:g}")
+    if r.min_gain_margin > 0:
+        if low(d["gain_margin"], r.min_gain_margin):
+            missed.append(f"gain margin {d['gain_margin']:+.1f} dB < +{r.min_gain_margin:g}")
+        lower = d["lower_gain_margin"]
+        if lower is not None and lower > -r.min_gain_margin:
+            missed.append(f"lower gain margin {lower:+.1f} dB > -{r.min_gain_margin:g}")
+    return missed
+
+
 def diagnose(gains, fitness: float, draws: np.ndarray, run, cfg, margins_of_one=None) -> dict:
     """All checks of one result, with ``warnings``: one line of advice for each that fails.
 
@@ -164,6 +185,11 @@ def diagnose(gains, fitness: float, draws: np.ndarray, run, cfg, margins_of_one=
         warnings.append(
             "the linearised straight-wall loop is unstable (wfjax.margins): do not deploy these gains"
         )
+    if cfg.requirements.active:
+        missed = unmet_requirements(out, cfg.requirements)
+        out["requirements_met"] = not missed
+        if missed:
+            warnings.append("requirements not met: " + "; ".join(missed))
     pm, dm = out["phase_margin"], out["delay_margin"]
     if pm is not None and pm < PHASE_MARGIN_WARNING:
         warnings.append(
