@@ -58,6 +58,7 @@ def test_compare_writes_both_and_a_table(tmp_path, capsys):
 def test_simulate(tmp_path, capsys):
     code, out, err = run(capsys, "simulate", "--gains", "0.3", "0", "0.3", "--out", str(tmp_path))
     assert code == 0 and "no collision" in out and (tmp_path / "path.png").exists()
+    assert "(mse + 2 x turn effort)" in out  # the fitness includes the effort term: say so
 
 
 @pytest.mark.parametrize(

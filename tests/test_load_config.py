@@ -1,5 +1,6 @@
 """TOML configuration files."""
 
+import numpy as np
 import pytest
 
 import wfjax
@@ -62,3 +63,14 @@ def test_bad_files_name_the_problem(tmp_path, text, message):
 def test_missing_file():
     with pytest.raises(FileNotFoundError, match="config file not found: nope.toml"):
         wfjax.load_config("nope.toml")
+
+
+def test_a_toml_file_with_a_byte_order_mark_loads(tmp_path):
+    path = tmp_path / "bom.toml"
+    path.write_bytes("\ufeffgenerations = 7\n".encode())  # as some editors save it
+    assert wfjax.load_config(path).generations == 7
+
+
+def test_scoring_zero_rows_returns_empty_arrays():
+    assert wfjax.evaluate(np.zeros((0, 3)), wfjax.TuneConfig()).shape == (0,)
+    assert wfjax.summarize(np.zeros((0, 3)), wfjax.TuneConfig()).fitness.shape == (0,)

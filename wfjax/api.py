@@ -63,6 +63,9 @@ def _score(cfg: TuneConfig, gains, key, compute, nominal: bool = False):
     with objective.precision_scope(cfg):
         batch = objective.as_gain_batch(gains, cfg.simulation.precision)
         n = batch.shape[0]
+        if n == 0:  # no rows, no results: score one placeholder row and return none of it
+            empty = _score(cfg, jnp.zeros((1, 3), batch.dtype), key, compute, nominal)
+            return jax.tree_util.tree_map(lambda a: a[:0], empty)
         built = objective.nominal(cfg, key, n) if nominal else objective.from_config(cfg, key, n)
         return jax.device_get(compute(*built, batch))
 

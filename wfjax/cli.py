@@ -314,7 +314,7 @@ def cmd_simulate(args) -> int:
         if args.animate:
             plotting.animate(tr, out / "run.gif", cfg)
     print(
-        f"{cfg.course.preset}, {label}: fitness {tr.summary['fitness']:.4f} ({cfg.simulation.objective}); "
+        f"{cfg.course.preset}, {label}: fitness {tr.summary['fitness']:.4f} ({objective_label(cfg)}); "
         f"{describe_run(tr.summary, cfg)}"
     )
     print(f"wrote {', '.join(str(out / n) for n in names)}")

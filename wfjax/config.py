@@ -213,7 +213,7 @@ def load_config(path: str | Path) -> TuneConfig:
         FileNotFoundError: no such file.
         ValueError: TOML syntax error (with its line), unknown key, or invalid value.
     """
-    text = files.read_text(path, "config file")
+    text = files.read_text(path, "config file").removeprefix("\ufeff")  # editors write a BOM
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
