@@ -111,8 +111,8 @@ def result_of(gains, cfg) -> wfjax.TuneResult:
     gains = tuple(float(g) for g in np.asarray(gains, np.float32))
     fitness = float(wfjax.evaluate(gains, cfg)[0])
     summary = {k: np.asarray(v)[0].item() for k, v in wfjax.summarize(gains, cfg)._asdict().items()}
-    one = np.array([fitness])
-    history = History(one, one, one, np.array([gains]))
+    one = np.full(cfg.generations, fitness)  # a history as long as the config's run
+    history = History(one, one, one, np.tile(gains, (cfg.generations, 1)))
     return wfjax.TuneResult(gains, fitness, history, Timing(0.0, 0.0, 0.0), cfg, summary, {"wfjax": "0.1.0"})
 
 
