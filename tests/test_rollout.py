@@ -33,7 +33,7 @@ def test_good_gains_follow_a_full_lap_without_collision():
     loop = float(np.linalg.norm(tr.walls[:, 1] - tr.walls[:, 0], axis=1).sum())
     assert not s["crashed"] and s["lost_steps"] == 0
     assert s["progress"] >= loop  # more than one lap: all five inner corners and the outer one
-    # progress never exceeds the distance driven (it used to jump across the inner corners)
+    # progress never exceeds the distance driven (the closest wall point jumps at inner corners)
     assert s["progress"] <= np.hypot(np.diff(tr.x), np.diff(tr.y)).sum() + 1.0
     assert not tr.crashed.any()
     assert tr.wall_distance.min() > DEFAULT.robot.body_radius

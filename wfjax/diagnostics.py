@@ -194,7 +194,7 @@ def diagnose(gains, fitness: float, draws: np.ndarray, run, cfg, margins_of_one=
     if pm is not None and pm < PHASE_MARGIN_WARNING:
         warnings.append(
             f"phase margin {pm:.1f} deg (< {PHASE_MARGIN_WARNING:.0f}): lightly damped; "
-            "set [requirements] min_phase_margin or add controller.latency"
+            "set [requirements] min_phase_margin, and model your robot's latency with controller.latency"
         )
     period_ms = 1e3 * cfg.simulation.dt
     if dm is not None and dm < DELAY_PERIODS_WARNING * period_ms:
