@@ -113,7 +113,8 @@ def result_of(gains, cfg) -> wfjax.TuneResult:
     summary = {k: np.asarray(v)[0].item() for k, v in wfjax.summarize(gains, cfg)._asdict().items()}
     one = np.full(cfg.generations, fitness)  # a history as long as the config's run
     history = History(one, one, one, np.tile(gains, (cfg.generations, 1)))
-    return wfjax.TuneResult(gains, fitness, history, Timing(0.0, 0.0, 0.0), cfg, summary, {"wfjax": "0.1.0"})
+    versions = {"wfjax": "0.1.0", "jax": jax.__version__}
+    return wfjax.TuneResult(gains, fitness, history, Timing(0.0, 0.0, 0.0), cfg, summary, versions)
 
 
 LATE_OFFSET = wfjax.TuneConfig(

@@ -338,6 +338,24 @@ def cmd_export(args) -> int:
     return 0
 
 
+def cmd_validate(args) -> int:
+    import importlib.util
+
+    from wfjax import validate
+    from wfjax.results import TuneResult
+
+    if importlib.util.find_spec("mujoco") is None:
+        raise UsageError("wfjax validate --engine mujoco needs MuJoCo: pip install 'wfjax[mujoco]'")
+    result = TuneResult.from_json(args.result)
+    out = Path(args.out) if args.out is not None else Path(args.result).parent
+    with _output(out, args.force, validate.FILES):
+        with _INTERRUPTS:
+            report = validate.validate(result, out, phases=args.phases).report
+    print(validate.describe(report))
+    print(f"wrote {', '.join(str(out / n) for n in validate.FILES)}")
+    return 0
+
+
 def cmd_reproduce(args) -> int:
     from wfjax.report import reproduce as _reproduce
 
@@ -512,6 +530,17 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--out", help="file to write (default: print to stdout)")
     exp.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     exp.set_defaults(func=cmd_export)
+    val = sub.add_parser(
+        "validate", help="drive a result's exported controller in an independent engine (MuJoCo) beside wfjax"
+    )
+    val.add_argument("result", help="a result.json written by wfjax tune")
+    val.add_argument("--engine", choices=("mujoco",), default="mujoco", help="the engine (extra: mujoco)")
+    val.add_argument("--out", help="folder for validation.json and .png (default: the result's folder)")
+    val.add_argument(
+        "--phases", type=int, default=8, help="starts spread over one control period (default 8)"
+    )
+    val.add_argument("--force", action="store_true", help="replace an earlier validation in --out")
+    val.set_defaults(func=cmd_validate)
     st = sub.add_parser("study", help="a grid of settings x seeds, resumable, on one or many processes")
     st.add_argument("study", nargs="?", help="study file (TOML: seeds, batch, base, axes)")
     st.add_argument("--out", default="wfjax-study", help="output folder (default: wfjax-study)")

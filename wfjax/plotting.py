@@ -171,6 +171,27 @@ def plot_convergence(histories, labels: Sequence[str] | None = None, ax=None, ti
     return ax
 
 
+def plot_validation(trajectory, run, cfg=None):
+    """wfjax's ``Trajectory`` (cm) beside a MuJoCo run (``wfjax.validate.Run``, m) from the same
+    start: the two paths over the course (left) and the distance between them per tick (right)."""
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.5), gridspec_kw={"width_ratios": [3, 2]})
+    plot_path(trajectory, ["wfjax"], ax=left, occupancy=None if cfg is None else course_map(cfg))
+    left.plot(_thin(run.x * 100), _thin(run.y * 100), "--", linewidth=1.2, label="MuJoCo")
+    if run.crashed:
+        left.plot([run.x[-1] * 100], [run.y[-1] * 100], "kx", markersize=12, mew=3, label="MuJoCo collision")
+    left.legend(loc="best", fontsize=8)
+    left.set_title("Path: wfjax and MuJoCo")
+    n = min(len(run.x), len(trajectory.x))
+    gap = np.hypot(run.x[:n] * 100 - trajectory.x[:n], run.y[:n] * 100 - trajectory.y[:n])
+    right.plot(_thin(np.asarray(run.t[:n])), _thin(gap), linewidth=1.0)
+    right.set_xlabel("time (s)")
+    right.set_ylabel("distance between the paths (cm)")
+    right.set_title("Path difference")
+    right.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
 def save(ax_or_fig, path):
     """Save the figure of an Axes (or a Figure) to ``path`` whole (temporary file, then
     rename) and close it."""
