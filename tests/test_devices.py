@@ -90,11 +90,12 @@ def test_a_colony_does_not_depend_on_how_many_share_the_call():
 
 
 def test_importing_wfjax_after_jax_started_warns_about_the_flags():
-    code = "import jax.numpy as jnp; jnp.ones(1).block_until_ready(); import wfjax"
+    # (import wfjax alone loads nothing: the flags go in when its computing modules load)
+    code = "import jax.numpy as jnp; jnp.ones(1).block_until_ready(); import wfjax; wfjax.evaluate"
     env = {k: v for k, v in __import__("os").environ.items() if k != "XLA_FLAGS"}
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
-    assert "JAX started before wfjax was imported" in proc.stderr
-    assert "import wfjax before using JAX" in proc.stderr
+    assert "JAX started before wfjax loaded" in proc.stderr
+    assert "use wfjax before using JAX" in proc.stderr
 
 
 def test_cpu_flags_join_the_users_xla_flags_without_overriding_them():

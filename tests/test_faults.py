@@ -57,6 +57,71 @@ def test_ctrl_c_exits_130_with_one_line_and_leaves_the_folder_as_it_was(tmp_path
     assert (out / "result.json").read_text() == "earlier"
 
 
+@pytest.mark.parametrize("times", [1, 2])
+def test_sigterm_in_a_run_is_a_ctrl_c_exit_143_and_the_folder_as_it_was(tmp_path, times):
+    # What kill, systemd and Slurm send: the same rollback as Ctrl-C, no stale lock, no
+    # results left set aside in .wfjax-previous; a second signal stops at once, rolled back too.
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "result.json").write_text("earlier")
+    proc = command("tune", "--out", str(out), "--force", "--generations", "50000")
+    wait_for(proc, "[aca] generation")
+    for _ in range(times):
+        proc.send_signal(signal.SIGTERM)
+        time.sleep(0.05)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    if times == 1:
+        assert err.strip() == "wfjax: interrupted (the output folder holds what it held before)"
+    else:
+        assert "wfjax: interrupted" in err  # at once, or at the chunk end if the first came first
+    assert sorted(p.name for p in out.iterdir()) == ["result.json"]
+    assert (out / "result.json").read_text() == "earlier"
+
+
+@pytest.mark.parametrize("name", ["SIGINT", "SIGTERM"])
+def test_a_signal_before_the_output_folder_is_one_line_and_no_folder(tmp_path, monkeypatch, capsys, name):
+    # The first moments of a command (devices, the cache, the config): the signal is held
+    # until Python is in charge, never dropped inside a callback of XLA's, and the command
+    # stops before it touches --out.
+    from wfjax import cli
+
+    number = getattr(signal, name)
+
+    def cache_dir():
+        os.kill(os.getpid(), number)
+        return None
+
+    monkeypatch.setattr(cli, "compilation_cache_dir", cache_dir)
+    out = tmp_path / "o"
+    assert cli.main(["simulate", "--out", str(out)]) == 128 + number
+    err = capsys.readouterr().err.strip()
+    assert err == "wfjax: interrupted (the output folder holds what it held before)"
+    assert not out.exists()
+    assert signal.getsignal(number) is not cli._INTERRUPTS._handle  # the handlers are given back
+
+
+def test_a_signal_while_the_files_are_written_rolls_them_back(tmp_path, monkeypatch, capsys):
+    from wfjax import cli, plotting
+
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "path.png").write_text("earlier")
+    save, sent = plotting.save, []
+
+    def save_then_signal(ax, path):
+        save(ax, path)
+        if not sent:  # once, after the first figure is written (a second signal stops at once)
+            sent.append(path)
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(plotting, "save", save_then_signal)
+    assert cli.main(["simulate", "--out", str(out), "--force"]) == 143
+    assert "interrupted" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == ["path.png"]
+    assert (out / "path.png").read_text() == "earlier"
+
+
 def test_a_second_command_on_a_folder_in_use_fails_at_once(tmp_path):
     out = tmp_path / "o"
     out.mkdir()

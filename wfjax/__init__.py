@@ -4,74 +4,67 @@ Data flows config -> sim (the traceable core) -> objective -> optimizers -> driv
 ``wfjax.api`` holds the entry points re-exported here.
 """
 
-from wfjax import devices as _devices
-
-_devices.use_cpu_flags()  # before JAX starts its backend: see wfjax.devices.CPU_FLAGS
-_devices.unroll_threefry_on_cpu()  # the hash's rolled loop would be hoisted: see there
-
-from wfjax.api import (
-    Trajectory,
-    evaluate,
-    gradient,
-    lap_length,
-    minimize,
-    minimize_seeds,
-    simulate,
-    summarize,
-    tune,
-    tune_many,
-    tune_seeds,
-    value_and_gradient,
-)
-from wfjax.config import TuneConfig, load_config
-from wfjax.devices import device_count, enable_compilation_cache, use_cpu_cores
-from wfjax.margins import RequirementsConfig
-from wfjax.optimizers.aca import ACAConfig
-from wfjax.optimizers.acor import ACORConfig
-from wfjax.optimizers.adam import AdamConfig
-from wfjax.optimizers.encoding import EncodingConfig
-from wfjax.optimizers.evosax_strategy import EvosaxConfig
-from wfjax.optimizers.ga import GAConfig
-from wfjax.optimizers.mmas import MMASConfig
-from wfjax.results import History, Timing, TuneResult
-from wfjax.robust import RobustConfig
-from wfjax.sim.config import ControllerConfig, CourseConfig, RobotConfig, SensorConfig, SimulationConfig
+import importlib
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "ACAConfig",
-    "ACORConfig",
-    "AdamConfig",
-    "ControllerConfig",
-    "CourseConfig",
-    "EncodingConfig",
-    "EvosaxConfig",
-    "GAConfig",
-    "History",
-    "MMASConfig",
-    "RobotConfig",
-    "RequirementsConfig",
-    "RobustConfig",
-    "SensorConfig",
-    "SimulationConfig",
-    "Timing",
-    "Trajectory",
-    "TuneConfig",
-    "TuneResult",
-    "device_count",
-    "enable_compilation_cache",
-    "evaluate",
-    "gradient",
-    "lap_length",
-    "load_config",
-    "minimize",
-    "minimize_seeds",
-    "simulate",
-    "summarize",
-    "tune",
-    "tune_many",
-    "tune_seeds",
-    "use_cpu_cores",
-    "value_and_gradient",
-]
+# The public names and the module each lives in. They load on first use (PEP 562), so that
+# ``import wfjax`` (and the command line's start, before it installs its signal handlers) does
+# not import JAX; the XLA flags are applied when wfjax.devices loads (see there), which every
+# module that computes imports.
+_EXPORTS = {
+    "Trajectory": "wfjax.api",
+    "evaluate": "wfjax.api",
+    "gradient": "wfjax.api",
+    "lap_length": "wfjax.api",
+    "minimize": "wfjax.api",
+    "minimize_seeds": "wfjax.api",
+    "simulate": "wfjax.api",
+    "summarize": "wfjax.api",
+    "tune": "wfjax.api",
+    "tune_many": "wfjax.api",
+    "tune_seeds": "wfjax.api",
+    "value_and_gradient": "wfjax.api",
+    "TuneConfig": "wfjax.config",
+    "load_config": "wfjax.config",
+    "device_count": "wfjax.devices",
+    "enable_compilation_cache": "wfjax.devices",
+    "use_cpu_cores": "wfjax.devices",
+    "RequirementsConfig": "wfjax.margins",
+    "ACAConfig": "wfjax.optimizers.aca",
+    "ACORConfig": "wfjax.optimizers.acor",
+    "AdamConfig": "wfjax.optimizers.adam",
+    "EncodingConfig": "wfjax.optimizers.encoding",
+    "EvosaxConfig": "wfjax.optimizers.evosax_strategy",
+    "GAConfig": "wfjax.optimizers.ga",
+    "MMASConfig": "wfjax.optimizers.mmas",
+    "History": "wfjax.results",
+    "Timing": "wfjax.results",
+    "TuneResult": "wfjax.results",
+    "RobustConfig": "wfjax.robust",
+    "ControllerConfig": "wfjax.sim.config",
+    "CourseConfig": "wfjax.sim.config",
+    "RobotConfig": "wfjax.sim.config",
+    "SensorConfig": "wfjax.sim.config",
+    "SimulationConfig": "wfjax.sim.config",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:  # a submodule: wfjax.sim, wfjax.export, ...
+        try:
+            return importlib.import_module(f"wfjax.{name}")
+        except ModuleNotFoundError as err:
+            if err.name != f"wfjax.{name}":
+                raise
+            raise AttributeError(f"module 'wfjax' has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

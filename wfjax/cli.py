@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import contextlib
 import dataclasses
 import math
 import os
@@ -49,34 +50,55 @@ def _config(args):
 
 
 class _Interrupts:
-    """Ctrl-C while XLA compiles or runs is deferred to the next point where Python is in
-    charge (the end of a chunk, the end of the call): raised inside a callback from XLA's C++
-    it used to abort the process. A second Ctrl-C stops at once (exit 130)."""
+    """Ctrl-C (SIGINT) and SIGTERM, deferred for the whole command to the points where Python
+    is in charge (``check``: the end of a chunk, of a compile, of the work before an output
+    folder is committed), where they raise ``KeyboardInterrupt``. Raised from inside a
+    callback of XLA's C++, Python would drop it ("Exception ignored") and the run would go on.
+    A second signal stops at once: the open output folders are rolled back first (exit
+    128 + the signal's number). Re-entrant: the outermost ``with`` installs the handlers."""
+
+    SIGNALS = ("SIGINT", "SIGTERM")
 
     def __init__(self):
-        self.pending = False
+        self.pending = None  # the signal's number, once one arrived
+        self.depth = 0
+        self._previous = {}
+        self.folders = []  # files.OutputFolder objects open now, for the second signal
+        self.committed = False  # whether an output folder was committed
 
     def __enter__(self):
-        self.pending = False
-        self._previous = None
-        if threading.current_thread() is threading.main_thread():  # signals reach only that one
-            self._previous = signal.signal(signal.SIGINT, self._handle)
+        if self.depth == 0 and threading.current_thread() is threading.main_thread():
+            self.pending = None
+            for name in self.SIGNALS:
+                number = getattr(signal, name, None)
+                if number is not None:
+                    self._previous[number] = signal.signal(number, self._handle)
+        self.depth += 1
         return self
 
     def _handle(self, signum, frame):
-        if self.pending:
+        if self.pending is not None:
+            for folder in reversed(self.folders):
+                with contextlib.suppress(Exception):
+                    folder.__exit__(KeyboardInterrupt, None, None)
             print("wfjax: interrupted", file=sys.stderr, flush=True)
-            os._exit(INTERRUPTED)
-        self.pending = True
+            os._exit(128 + signum)
+        self.pending = signum
+
+    def status(self) -> int:
+        """The exit status for the signal that arrived (130 for Ctrl-C, 143 for SIGTERM)."""
+        return 128 + (self.pending or signal.SIGINT)
 
     def check(self) -> None:
-        if self.pending:
-            self.pending = False
+        if self.pending is not None:
             raise KeyboardInterrupt
 
     def __exit__(self, kind, value, traceback):
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
+        self.depth -= 1
+        if self.depth == 0:
+            for number, previous in self._previous.items():
+                signal.signal(number, previous)
+            self._previous = {}
         if kind is None:
             self.check()
 
@@ -84,11 +106,23 @@ class _Interrupts:
 _INTERRUPTS = _Interrupts()
 
 
+@contextlib.contextmanager
 def _output(out, force: bool, names):
-    """The command's output folder as a transaction (``files.OutputFolder``)."""
+    """The command's output folder as a transaction (``files.OutputFolder``) that a signal
+    arriving before its commit rolls back."""
     from wfjax import files
 
-    return files.OutputFolder(out, force, names)
+    folder = files.OutputFolder(out, force, names)
+    _INTERRUPTS.check()  # a signal in the command's first moments: stop before touching out
+    with folder as path:
+        _INTERRUPTS.folders.append(folder)
+        try:
+            _INTERRUPTS.check()
+            yield path
+            _INTERRUPTS.check()  # a signal while the files were written: roll them back
+        finally:
+            _INTERRUPTS.folders.remove(folder)
+    _INTERRUPTS.committed = True
 
 
 def format_gains(gains, cfg) -> str:
@@ -578,19 +612,26 @@ def compilation_cache_dir() -> str | None:
 
 
 def main(argv=None) -> int:
-    from wfjax import devices, files
+    from wfjax import files  # no JAX: the handlers go in before JAX loads
 
-    devices.request_cpu_cores(warn=False)  # before JAX starts: every core becomes a device
-    cache = compilation_cache_dir()
-    if cache:
-        try:
-            devices.enable_compilation_cache(cache)
-        except OSError as err:  # an unwritable cache costs only the compile: say so and go on
-            print(f"wfjax: warning: no compilation cache ({cache}: {err.strerror or err})", file=sys.stderr)
+    args = None
     try:
-        args = None
-        args = build_parser().parse_args(argv)
-        return args.func(args)
+        with _INTERRUPTS:  # from here on, a signal is one line and an untouched output folder
+            _INTERRUPTS.committed = False
+            from wfjax import devices
+
+            devices.request_cpu_cores(warn=False)  # before JAX starts: every core becomes a device
+            cache = compilation_cache_dir()
+            if cache:
+                try:
+                    devices.enable_compilation_cache(cache)
+                except OSError as err:  # an unwritable cache costs only the compile: say so and go on
+                    print(
+                        f"wfjax: warning: no compilation cache ({cache}: {err.strerror or err})",
+                        file=sys.stderr,
+                    )
+            args = build_parser().parse_args(argv)
+            return args.func(args)
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
     except KeyboardInterrupt:
@@ -600,10 +641,12 @@ def main(argv=None) -> int:
                 "wfjax: interrupted (the study's finished batches stay in its table: --resume)",
                 file=sys.stderr,
             )
-            return INTERRUPTED
-        kept = " (reproduce: its finished stages are kept for --resume)" if func is cmd_reproduce else ""
-        print(f"wfjax: interrupted (the output folder holds what it held before){kept}", file=sys.stderr)
-        return INTERRUPTED
+        elif _INTERRUPTS.committed:
+            print("wfjax: interrupted after the output was written", file=sys.stderr)
+        else:
+            kept = " (reproduce: its finished stages are kept for --resume)" if func is cmd_reproduce else ""
+            print(f"wfjax: interrupted (the output folder holds what it held before){kept}", file=sys.stderr)
+        return _INTERRUPTS.status()
     except (UsageError, ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as err:
         print(f"wfjax: error: {err}", file=sys.stderr)
         return USAGE_ERROR

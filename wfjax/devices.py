@@ -78,7 +78,7 @@ def _with_cpu_flags(flags: str, wide: bool | None = None) -> str:
 def use_cpu_flags() -> None:
     """Add ``CPU_FLAGS`` and the small-loop option (``SMALL_LOOP_OPTION``) to the ``XLA_FLAGS``
     environment variable (each unless the user set it already), which child processes
-    inherit. ``import wfjax`` calls it.
+    inherit. Loading this module calls it (see the end of the module).
 
     Takes effect only before JAX initialises its backend (its first computation); warns if
     that has happened already.
@@ -93,9 +93,9 @@ def use_cpu_flags() -> None:
     wanted = _with_cpu_flags(flags)
     if started and wanted != flags:
         warnings.warn(
-            "wfjax: JAX started before wfjax was imported, so XLA runs without wfjax's CPU flags "
+            "wfjax: JAX started before wfjax loaded, so XLA runs without wfjax's CPU flags "
             f"{CPU_FLAGS + (WIDE_VECTORS, SMALL_LOOP_OPTION)}: rollouts are slower and a colony's result may "
-            "depend on how many colonies share the call; import wfjax before using JAX",
+            "depend on how many colonies share the call; use wfjax before using JAX",
             stacklevel=3,
         )
     os.environ["XLA_FLAGS"] = wanted
@@ -106,7 +106,7 @@ def unroll_threefry_on_cpu() -> bool:
     not a ``fori_loop`` of its 5 rounds. The rolled loops are small enough for the hoisting
     of ``SMALL_LOOP_BYTES``, and XLA compiles each hoisted hash slowly: the GA's generation
     (17 such loops) took 9.6 s to compile against 3.6 s unrolled, the ACA's 2.7 against
-    1.7 s. The same hash, so the same random numbers bit for bit. ``import wfjax`` calls it;
+    1.7 s. The same hash, so the same random numbers bit for bit. Loading this module calls it;
     it uses JAX internals (the lowering registry) and does nothing, returning False, where
     they are missing.
     """
@@ -250,3 +250,10 @@ def enable_compilation_cache(directory) -> None:
     jax.config.update("jax_compilation_cache_dir", str(directory))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+# Applied when this module loads, before any computation of wfjax's: wfjax.sim imports this
+# module first, and every module that computes imports wfjax.sim (``import wfjax`` alone
+# loads neither).
+use_cpu_flags()
+unroll_threefry_on_cpu()
