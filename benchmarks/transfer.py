@@ -1,15 +1,20 @@
 """Do tuned gains transfer to robots they were not tuned on? Held-out robots and latency.
 
-    python benchmarks/transfer.py [--seeds N] [--robots N] [--json PATH]
+    python benchmarks/transfer.py [--seeds N] [--robots N] [--mujoco] [--json PATH]
 
 Tunes the default ACA four ways: ``nominal`` (the default config), ``margins``
 (``[requirements]`` phase margin 30 deg, delay margin 100 ms), ``robust`` (``robust.preset =
 "robot"``: 16 scenarios, wheel lag +-30%, wheel base +-5%, speed +-10%, sensor mount +-1 cm,
-start jitter) and ``robust + margins``. Then scores each result on ``--robots`` robots drawn from
-the same distribution as the robot preset with a seed none of them saw (held out), and on the
-nominal robot with 1 and 2 control periods of latency. Ratios are against the result's own
+wheel radii apart by up to 1%, latency 0-1 period, start jitter) and ``robust + margins``.
+Then scores each result on ``--robots`` robots drawn from the same distribution as the robot
+preset with a seed none of them saw (held out), and on the nominal robot with 1 and 2
+control periods of latency. Ratios are against the result's own
 nominal fitness (the default robot, no latency); the absolute held-out fitness compares the
-variants on the same robots. Prints a Markdown table (medians over seeds).
+variants on the same robots. ``phase median`` is the nominal robot's fitness as a median over
+``PHASES`` starts moved along the start heading by fractions of one control period of travel:
+the configured start alone can sit in a dip of the tick phase. With ``--mujoco``, seed 0's
+result of each variant is also driven in MuJoCo (``wfjax.validate``; MuJoCo's median over
+the same starts / wfjax's). Prints a Markdown table (medians over seeds).
 """
 
 from __future__ import annotations
@@ -57,7 +62,20 @@ def with_latency(gains: np.ndarray, periods: int) -> np.ndarray:
     return wfjax.evaluate(gains, cfg)
 
 
-def run(seeds: int, robots: int) -> list[dict]:
+PHASES = 8
+
+
+def phase_median(gains: np.ndarray) -> np.ndarray:
+    """(N,) median over ``PHASES`` shifted starts of the nominal robot's fitness."""
+    from wfjax.validate import shifted_config
+
+    cfg = wfjax.TuneConfig()
+    tick = cfg.robot.speed * cfg.simulation.dt  # cm travelled per control period
+    shifted = [wfjax.evaluate(gains, shifted_config(cfg, k / PHASES * tick)) for k in range(PHASES)]
+    return np.median(np.array(shifted), axis=0)
+
+
+def run(seeds: int, robots: int, mujoco: bool = False) -> list[dict]:
     rows = []
     for name, fields in VARIANTS.items():
         cfg = dataclasses.replace(wfjax.TuneConfig(), **fields)
@@ -69,10 +87,16 @@ def run(seeds: int, robots: int) -> list[dict]:
         absolute = per_robot(gains, robots)
         held = absolute / nominal
         latency = [with_latency(gains, k) / nominal for k in (1, 2)]
+        if mujoco:
+            from wfjax import validate
+
+            checked = validate.validate(results[0], phases=PHASES).report
         rows.append(
             {
                 "variant": name,
                 "nominal_fitness": float(np.median(nominal)),
+                "phase_median": float(np.median(phase_median(gains))),
+                "mujoco_over_wfjax": (1.0 + checked["relative_difference"]) if mujoco else None,
                 "held_out_median": float(np.median(np.median(held, axis=0))),
                 "held_out_p90": float(np.median(np.quantile(held, 0.9, axis=0))),
                 "held_out_worst": float(np.median(held.max(axis=0))),
@@ -92,16 +116,19 @@ def run(seeds: int, robots: int) -> list[dict]:
 
 def table(rows) -> str:
     lines = [
-        "| tuned | nominal fitness | held-out fitness: median / worst | held-out / nominal: median / "
-        "p90 / worst | latency 1 / 2 periods (x nominal) | PM deg | DM ms |",
-        "|---|---:|---:|---:|---:|---:|---:|",
+        "| tuned | nominal fitness (phase median) | held-out fitness: median / worst | held-out / "
+        "nominal: median / p90 / worst | latency 1 / 2 periods (x nominal) | PM deg | DM ms "
+        "| MuJoCo / wfjax |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
+        mujoco = "" if r.get("mujoco_over_wfjax") is None else f"{r['mujoco_over_wfjax']:.3f}"
         lines.append(
-            f"| {r['variant']} | {r['nominal_fitness']:.3f} | {r['held_out_fitness_median']:.2f} / "
+            f"| {r['variant']} | {r['nominal_fitness']:.3f} ({r['phase_median']:.3f}) | "
+            f"{r['held_out_fitness_median']:.2f} / "
             f"{r['held_out_fitness_worst']:.1f} | {r['held_out_median']:.3f} / "
             f"{r['held_out_p90']:.3f} / {r['held_out_worst']:.3f} | {r['latency_1']:.2f} / "
-            f"{r['latency_2']:.2f} | {r['phase_margin']:.1f} | {r['delay_margin_ms']:.0f} |"
+            f"{r['latency_2']:.2f} | {r['phase_margin']:.1f} | {r['delay_margin_ms']:.0f} | {mujoco} |"
         )
     return "\n".join(lines)
 
@@ -110,9 +137,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--robots", type=int, default=200)
+    parser.add_argument("--mujoco", action="store_true", help="also drive seed 0's results in MuJoCo")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
-    rows = run(args.seeds, args.robots)
+    rows = run(args.seeds, args.robots, args.mujoco)
     print(table(rows))
     if args.json:
         from machine import write_rows

@@ -71,8 +71,10 @@ class Controller:
 def _derivative(state, command, c):
     x, y, theta, right, left = state
     tau = c["motor_tau"]
-    v = c["wheel_radius"] * (right + left) / 2
-    omega = c["wheel_radius"] * (right - left) / c["wheel_base"]
+    mismatch = c.get("wheel_radius_mismatch", 0.0)  # the plant's wheels, not the law's radius
+    rolled_right, rolled_left = right * (1 + mismatch / 2), left * (1 - mismatch / 2)
+    v = c["wheel_radius"] * (rolled_right + rolled_left) / 2
+    omega = c["wheel_radius"] * (rolled_right - rolled_left) / c["wheel_base"]
     dr = (command[0] - right) / tau if tau > 0 else 0.0
     dl = (command[1] - left) / tau if tau > 0 else 0.0
     return np.array([v * math.cos(theta), v * math.sin(theta), omega, dr, dl])

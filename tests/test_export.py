@@ -117,9 +117,14 @@ def result_of(gains, cfg) -> wfjax.TuneResult:
     return wfjax.TuneResult(gains, fitness, history, Timing(0.0, 0.0, 0.0), cfg, summary, versions)
 
 
+# Latency, an offset sensor and wheels of unequal radii (the export's plant carries them), in
+# float64: this course's corners turn float32's rounding into a 0.6-1.4e-3 change of its
+# fitness (float64 and the independent robot agree to 1e-4).
 LATE_OFFSET = wfjax.TuneConfig(
     controller=wfjax.ControllerConfig(latency=0.05),
     sensor=wfjax.SensorConfig(origin=(3.0, -4.0)),
+    robot=wfjax.RobotConfig(wheel_radius_mismatch=0.01),
+    simulation=wfjax.SimulationConfig(precision="float64"),
 )
 
 

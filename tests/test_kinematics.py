@@ -174,3 +174,22 @@ def test_fast_turning_robots_keep_the_trig_heading():
     assert not wfjax.sim.sim_params(slow)[1].small_turns
     ideal = wfjax.TuneConfig(robot=wfjax.RobotConfig(motor_tau=0.0))
     assert not wfjax.sim.sim_params(ideal)[1].small_turns  # ideal wheels: the exact arc step
+
+
+@pytest.mark.parametrize("motor_tau", [0.0, 0.05])
+@pytest.mark.parametrize("mismatch", [0.02, -0.01])
+def test_mismatched_wheels_drift_on_the_closed_form_circle(motor_tau, mismatch):
+    # Zero gains, far from every wall: both wheels at speed / R (where they start, so the lag
+    # never acts), but they roll with radii R (1 +- m / 2): the body turns at speed m / L rad/s
+    # (left for a larger right wheel) at the same forward speed, on a circle of radius L / m.
+    cfg = wfjax.TuneConfig(
+        course=FAR,
+        robot=wfjax.RobotConfig(motor_tau=motor_tau, wheel_radius_mismatch=mismatch),
+        simulation=wfjax.SimulationConfig(steps=300, precision="float64"),
+    )
+    tr = wfjax.simulate((0.0, 0.0, 0.0), cfg)
+    rate = 20.0 * mismatch / 10.0
+    np.testing.assert_allclose(tr.theta, rate * tr.t, atol=1e-9)
+    radius = 10.0 / mismatch
+    np.testing.assert_allclose(tr.x, radius * np.sin(rate * tr.t), atol=1e-7)
+    np.testing.assert_allclose(tr.y, radius * (1 - np.cos(rate * tr.t)), atol=1e-7)

@@ -92,6 +92,12 @@ def test_robust_config_errors(field, value, message):
         wfjax.RobustConfig(**{field: value})
 
 
+def test_latency_jitter_must_be_whole_control_periods():
+    cfg = wfjax.TuneConfig(robust=wfjax.RobustConfig(samples=2, latency_jitter=0.07))
+    with pytest.raises(ValueError, match=r"robust.latency_jitter=0.07 is invalid: .*whole control periods"):
+        _robust.scenarios(cfg)
+
+
 def test_the_robot_preset_varies_the_robot_within_its_bounds():
     cfg = wfjax.TuneConfig(robust=wfjax.RobustConfig(preset="robot"))
     assert cfg.robust.samples == 16 and cfg.robust.motor_tau_jitter == 0.3  # filled by the preset
@@ -102,6 +108,8 @@ def test_the_robot_preset_varies_the_robot_within_its_bounds():
     assert np.all(np.abs(tau / 0.05 - 1) <= 0.3) and np.std(tau) > 0
     assert np.all(np.abs(base / 10.0 - 1) <= 0.05) and np.std(base) > 0
     assert np.all(np.abs(origin) <= 1.0) and np.std(origin) > 0
+    mismatch = np.array([s.robot.wheel_radius_mismatch for s in scenarios])
+    assert np.all(np.abs(mismatch) <= 0.01) and (mismatch > 0).any() and (mismatch < 0).any()
     # a field set by hand wins over the preset's
     mine = wfjax.RobustConfig(preset="robot", samples=4, wheel_base_jitter=0.01)
     assert mine.samples == 4 and mine.wheel_base_jitter == 0.01 and mine.speed_jitter == 0.1
@@ -112,12 +120,21 @@ def test_the_robot_preset_varies_the_robot_within_its_bounds():
     without = _robust.scenarios(wfjax.TuneConfig(robust=plain))
     assert [s.course.start for s in with_robot] == [s.course.start for s in without]
     assert [s.robot.speed for s in with_robot] == [s.robot.speed for s in without]
+    # and the wheels' stream is apart from both
+    wheels = _robust.scenarios(wfjax.TuneConfig(robust=dataclasses.replace(robot, wheel_radius_jitter=0.02)))
+    assert [s.robot.motor_tau for s in wheels] == [s.robot.motor_tau for s in with_robot]
+    assert [s.sensor.origin for s in wheels] == [s.sensor.origin for s in with_robot]
 
 
 def test_a_varied_robot_scores_as_each_scenario_alone():
-    robust = wfjax.RobustConfig(preset="robot", samples=4, aggregate="worst")
+    # (the preset's latency and wheel mismatch too: scenarios of 0 and 1 periods share the
+    # longest buffer, each acting on its own slot)
+    robust = wfjax.RobustConfig(preset="robot", samples=4, aggregate="worst", seed=2)
     cfg = wfjax.TuneConfig(robust=robust, simulation=SIM64)
-    per = np.array([wfjax.evaluate(CALM, s) for s in _robust.scenarios(cfg)])
+    scenarios = _robust.scenarios(cfg)
+    assert len({s.controller.latency for s in scenarios}) == 2
+    assert len({s.robot.wheel_radius_mismatch for s in scenarios}) == 4
+    per = np.array([wfjax.evaluate(CALM, s) for s in scenarios])
     np.testing.assert_allclose(wfjax.evaluate(CALM, cfg), per.max(0), rtol=1e-9)
     assert np.ptp(per[:, 0]) > 0  # the robots differ
 

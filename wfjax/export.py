@@ -39,7 +39,9 @@ speed, angular.z = -u), i.e. the wheel commands, held until the next tick, are
   left  = (speed + u wheel_base / 2) / wheel_radius
 (rad/s, each clamped to +-max_wheel_speed). Plant the gains were tuned on: each wheel's
 speed follows its command with a first-order lag of time constant motor_tau (0: at once);
-at tick 0 both wheels turn at speed / wheel_radius."""
+at tick 0 both wheels turn at speed / wheel_radius. The plant's right wheel rolls with radius
+wheel_radius (1 + wheel_radius_mismatch / 2), its left wheel with wheel_radius (1 -
+wheel_radius_mismatch / 2) (0: both wheel_radius; the law maps with wheel_radius)."""
 UNITS = ("m", "cm")
 _SAFE = re.compile(r"[^A-Za-z0-9 ._+:=,()/-]")
 
@@ -84,6 +86,7 @@ def controller(result, units: str = "m") -> dict:
         "body_radius": r.body_radius * per_cm,
         "max_wheel_speed": r.max_wheel_speed,
         "motor_tau": r.motor_tau,
+        "wheel_radius_mismatch": r.wheel_radius_mismatch,
         "max_range": s.max_range * per_cm,
         "sensor_origin": [v * per_cm for v in s.origin],
         "ray_angles": [float(a) for a in s.angles],
@@ -106,6 +109,7 @@ UNIT_NOTES = {
     "body_radius": "{L}, footprint radius for collisions (contains the wheels)",
     "max_wheel_speed": "rad/s, wheel speed clamp",
     "motor_tau": "s, first-order lag of each wheel's speed the gains were tuned with",
+    "wheel_radius_mismatch": "(right - left radius) / wheel_radius of the wheels the gains were tuned on",
     "max_range": "{L}, range read when a ray sees nothing",
     "sensor_origin": "{L}, [x forward, y left] of the rays' start in the robot frame",
     "ray_angles": "rad from the heading, negative to the right",

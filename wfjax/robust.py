@@ -42,6 +42,11 @@ class RobustConfig:
     ``motor_tau_jitter``], ``robot.wheel_base`` likewise by ``wheel_base_jitter``, and
     ``sensor.origin`` moved uniformly by up to ``origin_jitter`` (dx cm, dy cm); drawn from a
     stream of their own, so turning them on leaves the start and speed draws as they were.
+    ``wheel_radius_jitter`` j draws each scenario's ``robot.wheel_radius_mismatch`` uniformly
+    in [-j, j] (the right wheel larger by up to j x wheel_radius, or the left), from a third
+    stream; ``latency_jitter`` (s, whole control periods) adds to each scenario's
+    ``controller.latency`` a whole number of periods drawn uniformly from 0 to it, from a
+    fourth.
     ``preset = "robot"`` is one line for a robot you have not measured closely: ``PRESETS``
     fills each of these fields (and ``samples``) that is left at its default."""
 
@@ -55,6 +60,8 @@ class RobustConfig:
     motor_tau_jitter: float = 0.0
     wheel_base_jitter: float = 0.0
     origin_jitter: tuple = (0.0, 0.0)
+    wheel_radius_jitter: float = 0.0
+    latency_jitter: float = 0.0
     preset: str = "none"
 
     def __post_init__(self):
@@ -78,6 +85,8 @@ class RobustConfig:
         integer("robust.seed", self.seed, 0, 2**32 - 1)
         number("robust.motor_tau_jitter", self.motor_tau_jitter, 0.0, 1.0, high_open=True)
         number("robust.wheel_base_jitter", self.wheel_base_jitter, 0.0, 1.0, high_open=True)
+        number("robust.wheel_radius_jitter", self.wheel_radius_jitter, 0.0, 0.5)
+        number("robust.latency_jitter", self.latency_jitter, 0.0, 10.0)
         try:
             origin = tuple(float(v) for v in self.origin_jitter)
         except (TypeError, ValueError):
@@ -92,7 +101,7 @@ PRESETS = {
     "none": {},
     # a robot whose numbers are known to a few per cent: 16 scenarios of the configured course,
     # start +-2 cm / +-2 cm / +-0.05 rad, speed +-10%, wheel lag +-30%, wheel base +-5%, sensor
-    # mount +-1 cm each way
+    # mount +-1 cm each way, wheel radii apart by up to 1%, latency up to one more period
     "robot": {
         "samples": 16,
         "start_jitter": (2.0, 2.0, 0.05),
@@ -100,6 +109,8 @@ PRESETS = {
         "motor_tau_jitter": 0.3,
         "wheel_base_jitter": 0.05,
         "origin_jitter": (1.0, 1.0),
+        "wheel_radius_jitter": 0.01,
+        "latency_jitter": 0.05,
     },
 }
 
@@ -109,6 +120,14 @@ def scenarios(cfg) -> list:
     robust = cfg.robust
     rng = np.random.default_rng(robust.seed)
     robot_rng = np.random.default_rng([robust.seed, 1])  # the robot's own stream
+    wheel_rng = np.random.default_rng([robust.seed, 2])  # and its wheels'
+    latency_rng = np.random.default_rng([robust.seed, 3])  # and its latency's
+    dt = cfg.simulation.dt
+    extra_periods = round(robust.latency_jitter / dt)
+    if abs(extra_periods * dt - robust.latency_jitter) > 1e-9 * max(dt, robust.latency_jitter):
+        fail(
+            "robust.latency_jitter", robust.latency_jitter, f"whole control periods (simulation.dt = {dt} s)"
+        )
     names = robust.courses or (None,)
     out = []
     for s in range(robust.samples):
@@ -118,11 +137,19 @@ def scenarios(cfg) -> list:
         origin = np.asarray(cfg.sensor.origin) + robot_rng.uniform(-1.0, 1.0, 2) * np.asarray(
             robust.origin_jitter
         )
+        mismatch = robust.wheel_radius_jitter * float(wheel_rng.uniform(-1.0, 1.0))
         varied = {
             "motor_tau": cfg.robot.motor_tau * float(tau_factor),
             "wheel_base": cfg.robot.wheel_base * float(base_factor),
+            "wheel_radius_mismatch": cfg.robot.wheel_radius_mismatch + mismatch
+            if mismatch
+            else cfg.robot.wheel_radius_mismatch,
         }
         sensor = dataclasses.replace(cfg.sensor, origin=tuple(origin.tolist()))
+        controller = cfg.controller
+        if extra_periods:
+            extra = int(latency_rng.integers(0, extra_periods + 1))
+            controller = dataclasses.replace(controller, latency=controller.latency + extra * dt)
         name = names[s % len(names)]
         course = cfg.course if name is None else type(cfg.course)(preset=name)
         base = dataclasses.replace(cfg, course=course, robust=type(robust)())
@@ -142,6 +169,7 @@ def scenarios(cfg) -> list:
                     course=dataclasses.replace(course, start=tuple(pose.tolist())),
                     robot=robot,
                     sensor=sensor,
+                    controller=controller,
                 )
             except ValueError:
                 continue  # the jitter put the robot outside the room or against a wall
@@ -183,21 +211,26 @@ def stacked_params(cfg):
     built = [sim.sim_params(s, dtype=cfg.simulation.precision) for s in scenarios(cfg)]
     # One program for all scenarios: what only a static switch can express must agree (an
     # offset sensor's and the small-turn carry's switches where the robot varies).
-    static = built[0][1]._replace(
-        offset_sensor=any(b[1].offset_sensor for b in built),
-        small_turns=all(b[1].small_turns for b in built),
-    )
-    if any(
-        b[1]._replace(offset_sensor=static.offset_sensor, small_turns=static.small_turns) != static
-        for b in built
-    ):
+    delays = [b[1].delay for b in built]
+    merged = {
+        "offset_sensor": any(b[1].offset_sensor for b in built),
+        "mismatched": any(b[1].mismatched for b in built),
+        "small_turns": all(b[1].small_turns for b in built),
+        "delay": max(delays),
+        "varied_delay": len(set(delays)) > 1,
+    }
+    static = built[0][1]._replace(**merged)
+    if any(b[1]._replace(**merged) != static for b in built):
         fail(
             "robust",
             cfg.robust,
-            "scenarios that share the simulator's static settings (steps, latency, lag on/off)",
+            "scenarios that share the simulator's static settings (steps, lag on/off)",
         )
     num_walls = max(p.wall_start.shape[0] for p, _ in built)
-    padded = [_pad_walls(jax.device_get(p), num_walls) for p, _ in built]
+    padded = [
+        _pad_walls(jax.device_get(p), num_walls)._replace(delay_skip=np.int32(merged["delay"] - s.delay))
+        for p, s in built
+    ]
     stacked = jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *padded)
     base = jax.random.key(cfg.sensor.noise_seed)
     keys = jax.vmap(lambda s: jax.random.fold_in(base, s))(jnp.arange(len(built)))

@@ -122,8 +122,10 @@ def mjcf(exported: dict, filter_tau: float, timestep: float, walls: bool = True)
         f'<rangefinder name="range{k}" site="ray{k}" cutoff="{c["max_range"]}"/>'
         for k in range(len(c["ray_angles"]))
     )
+    mismatch = c.get("wheel_radius_mismatch", 0.0)
+    radius = {"right": r * (1 + mismatch / 2), "left": r * (1 - mismatch / 2)}  # the plant's wheels
     wheel = (
-        f'<geom type="sphere" size="{r}" mass="{WHEEL_MASS}" '
+        '<geom type="sphere" size="{size}" mass="' + f'{WHEEL_MASS}" '
         f'friction="1.5 0.005 0.0001" condim="3" solref="{CONTACT_TIME} 1"/>'
     )
     joint = '<joint name="{side}" type="hinge" axis="0 1 0" armature="' + f'{ARMATURE}"/>'
@@ -145,8 +147,12 @@ def mjcf(exported: dict, filter_tau: float, timestep: float, walls: bool = True)
       <geom name="caster" type="sphere" size="0.01" pos="{-CASTER * body} 0 {-r + 0.01}" mass="0.01"
             condim="1" priority="1"/>
       {sites}
-      <body name="right" pos="0 {-half_base} 0">{joint.format(side="right")}{wheel}</body>
-      <body name="left" pos="0 {half_base} 0">{joint.format(side="left")}{wheel}</body>
+      <body name="right" pos="0 {-half_base} {radius["right"] - r}">{joint.format(side="right")}{
+        wheel.format(size=radius["right"])
+    }</body>
+      <body name="left" pos="0 {half_base} {radius["left"] - r}">{joint.format(side="left")}{
+        wheel.format(size=radius["left"])
+    }</body>
     </body>
   </worldbody>
   <actuator>{servo.format(side="right")}{servo.format(side="left")}</actuator>
@@ -178,9 +184,10 @@ def _build(exported, filter_tau, timestep, walls=True):
 def _place(mujoco, model, data, x, y, theta, right, left):
     """The chassis at (x, y, theta) on the floor, its wheels turning at (right, left) rad/s with
     the body moving to match, and the actuator filters settled on those speeds."""
-    r = float(model.geom_size[model.body("right").geomadr[0]][0])
+    r_right = float(model.geom_size[model.body("right").geomadr[0]][0])
+    r_left = float(model.geom_size[model.body("left").geomadr[0]][0])
     base = float(model.body("left").pos[1] - model.body("right").pos[1])
-    speed, turn = r * (right + left) / 2, r * (right - left) / base
+    speed, turn = (r_right * right + r_left * left) / 2, (r_right * right - r_left * left) / base
     data.qpos[:7] = [x, y, model.body("chassis").pos[2], math.cos(theta / 2), 0, 0, math.sin(theta / 2)]
     data.qvel[:6] = [speed * math.cos(theta), speed * math.sin(theta), 0, 0, 0, turn]
     data.qvel[6:8] = right, left
@@ -330,7 +337,7 @@ class Validation(NamedTuple):
     trajectories: list
 
 
-def _shifted_config(cfg, shift_cm: float):
+def shifted_config(cfg, shift_cm: float):
     """``cfg`` with its start moved ``shift_cm`` along the start heading."""
     import dataclasses
 
@@ -372,7 +379,7 @@ def validate(result, out: Path | str | None = None, phases: int = PHASES) -> Val
     c, course = exported["controller"], exported["course"]
     scale = 1e4 if course["objective"] == "mse" else 1e2  # wfjax scores in cm (cm^2 for mse)
     shifts = [k / phases * c["speed"] * c["control_period"] for k in range(phases)]  # m
-    trajectories = [wfjax.simulate(result.gains, _shifted_config(result.config, 100 * d)) for d in shifts]
+    trajectories = [wfjax.simulate(result.gains, shifted_config(result.config, 100 * d)) for d in shifts]
     wfjax_fitness = [float(t.summary["fitness"]) for t in trajectories]
     checks, chosen, previous = [], None, None
     for timestep in TIMESTEPS:

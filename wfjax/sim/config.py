@@ -170,7 +170,11 @@ class RobotConfig:
     command with a first-order lag of time constant ``motor_tau`` (s; 0 = ideal wheels).
     The default 0.05 s is the speed response of a small geared DC motor under its driver's
     speed loop (tens of ms). At the defaults the wheel limit never binds: the fastest wheel
-    command is (speed + output_limit wheel_base / 2) / wheel_radius = 11.4 rad/s < 15."""
+    command is (speed + output_limit wheel_base / 2) / wheel_radius = 11.4 rad/s < 15.
+    ``wheel_radius_mismatch`` m (default 0) is a plant property: the real right wheel's radius
+    is wheel_radius (1 + m / 2), the left's wheel_radius (1 - m / 2), while the controller
+    maps its command to wheel speeds with wheel_radius; such a robot drifts to the side of the
+    smaller wheel (``robust.wheel_radius_jitter`` varies it)."""
 
     wheel_base: float = 10.0
     wheel_radius: float = 3.5
@@ -178,6 +182,7 @@ class RobotConfig:
     speed: float = 20.0
     max_wheel_speed: float = 15.0
     motor_tau: float = 0.05
+    wheel_radius_mismatch: float = 0.0
 
     @property
     def wheel_reach(self) -> float:
@@ -191,6 +196,7 @@ class RobotConfig:
         number("robot.speed", self.speed, 0.0, low_open=True)
         number("robot.max_wheel_speed", self.max_wheel_speed, 0.0, low_open=True)
         number("robot.motor_tau", self.motor_tau, 0.0, 10.0)
+        number("robot.wheel_radius_mismatch", self.wheel_radius_mismatch, -0.5, 0.5)
         if self.speed / self.wheel_radius > self.max_wheel_speed:
             fail(
                 "robot.max_wheel_speed",

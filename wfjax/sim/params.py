@@ -64,6 +64,10 @@ class SimParams(NamedTuple):
     stall_weight: jax.Array
     min_progress: jax.Array
     sensor_origin: jax.Array
+    wheel_scale: jax.Array  # (2,) the real right and left wheel radius / wheel_radius
+    # ticks of RolloutStatic.delay this robot does not wait (robust scenarios whose latencies
+    # differ share the longest buffer; 0 otherwise)
+    delay_skip: jax.Array
 
 
 class RolloutStatic(NamedTuple):
@@ -86,6 +90,10 @@ class RolloutStatic(NamedTuple):
     delay: int = 0
     # sensor.origin is not the axle midpoint: the rays start at the rotated offset
     offset_sensor: bool = False
+    # robot.wheel_radius_mismatch is not 0: the plant scales each wheel's speed by its radius
+    mismatched: bool = False
+    # robust scenarios with different latencies: each acts on its own slot of the buffer
+    varied_delay: bool = False
 
 
 def sim_params(cfg, dtype=jnp.float32) -> tuple[SimParams, RolloutStatic]:
@@ -163,6 +171,8 @@ def _sim_params(course, robot, sensor, controller, simulation, dtype):
         stall_weight=arr(m.stall_weight),
         min_progress=arr(m.min_progress),
         sensor_origin=arr(s.origin),
+        wheel_scale=arr((1.0 + 0.5 * r.wheel_radius_mismatch, 1.0 - 0.5 * r.wheel_radius_mismatch)),
+        delay_skip=jax.device_put(np.asarray(0, np.int32)),
     )
     # The fastest turn the clamped wheels allow bounds every heading change of a sub-step.
     max_turn = 2.0 * r.wheel_radius * r.max_wheel_speed / r.wheel_base * (m.dt / substeps)
@@ -177,6 +187,7 @@ def _sim_params(course, robot, sensor, controller, simulation, dtype):
         r.motor_tau > 0 and m.integrator == "exact" and max_turn <= _robot.SMALL_TURN,
         delay=latency_periods(c.latency, m.dt),
         offset_sensor=any(v != 0.0 for v in s.origin),
+        mismatched=r.wheel_radius_mismatch != 0.0,
     )
     return params, static
 

@@ -195,15 +195,20 @@ def _plant(
     if always is not None:
         turn_cos_sin = lambda turn: _in_memory(always, _robot.small_angle_cos_sin, turn)  # noqa: E731
 
+    def real(right, left):  # wheel speeds (rad/s) as the real wheels' radii turn them into travel
+        if not static.mismatched:
+            return right, left
+        return right * p.wheel_scale[0], left * p.wheel_scale[1]
+
     def substep(state, first: bool):
         x, y, theta, cos_t, sin_t, wheels, moving = state
         if static.lag and static.integrator == "exact":
             live = moving.astype(x.dtype)
             right, _ = _robot.wheel_lag(wheels[0], command[0], p.wheel_decay, p.wheel_mean)
             left, _ = _robot.wheel_lag(wheels[1], command[1], p.wheel_decay, p.wheel_mean)
-            v_c, w_c = _robot.body_velocity(command[0], command[1], p.wheel_base, p.wheel_radius)
+            v_c, w_c = _robot.body_velocity(*real(command[0], command[1]), p.wheel_base, p.wheel_radius)
             gap_r, gap_l = wheels[0] - command[0], wheels[1] - command[1]
-            v_g, w_g = _robot.body_velocity(gap_r, gap_l, p.wheel_base, p.wheel_radius)
+            v_g, w_g = _robot.body_velocity(*real(gap_r, gap_l), p.wheel_base, p.wheel_radius)
             x, y, theta, omega = _robot.lagged_step(
                 x, y, theta, live * v_c, live * w_c, live * v_g, live * w_g, p.wheel_mean, p.lag_nodes, h,
                 (cos_t, sin_t) if static.small_turns else None, turn_cos_sin,
@@ -216,7 +221,7 @@ def _plant(
         if static.lag:  # euler with lag: a forward-Euler step at the mean body velocity
             right, mean_right = _robot.wheel_lag(wheels[0], command[0], p.wheel_decay, p.wheel_mean)
             left, mean_left = _robot.wheel_lag(wheels[1], command[1], p.wheel_decay, p.wheel_mean)
-            speed, omega = _robot.body_velocity(mean_right, mean_left, p.wheel_base, p.wheel_radius)
+            speed, omega = _robot.body_velocity(*real(mean_right, mean_left), p.wheel_base, p.wheel_radius)
             wheels = (jnp.where(moving, right, wheels[0]), jnp.where(moving, left, wheels[1]))
         else:
             speed, omega = command
@@ -468,6 +473,10 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
             error = jnp.min(ranges) - p.setpoint
         if static.delay:  # the controller acts on the error sensed static.delay ticks ago
             acted, delayed = carry.delayed[0], (*carry.delayed[1:], error)
+            if static.varied_delay:  # or fewer: delay - delay_skip ticks ago
+                window = (*carry.delayed, error)
+                for k in range(1, len(window)):
+                    acted = jnp.where(p.delay_skip == k, window[k], acted)
         else:
             acted, delayed = error, None
         pid, u = _controller.pid_step(
@@ -481,6 +490,11 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
                 jnp.clip(right, -p.max_wheel_speed, p.max_wheel_speed),
                 jnp.clip(left, -p.max_wheel_speed, p.max_wheel_speed),
             )
+        elif static.mismatched:  # ideal wheels of unequal radii: the body velocity they give
+            right, left = _robot.wheel_speeds(p.speed, -u, p.wheel_base, p.wheel_radius)
+            right = jnp.clip(right, -p.max_wheel_speed, p.max_wheel_speed) * p.wheel_scale[0]
+            left = jnp.clip(left, -p.max_wheel_speed, p.max_wheel_speed) * p.wheel_scale[1]
+            command = _robot.body_velocity(right, left, p.wheel_base, p.wheel_radius)
         else:  # ideal wheels: the body velocity the clamped wheels give
             command = _robot.saturate(p.speed, -u, p.wheel_base, p.wheel_radius, p.max_wheel_speed)
         x, y, theta, heading_cs, wheels, omega = _plant(
