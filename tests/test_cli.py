@@ -68,6 +68,8 @@ def test_simulate(tmp_path, capsys):
         ("generations = 0", "generations=0 is invalid: must be an integer >= 1"),
         ("[robot]\nspeed = -3", "robot.speed=-3 is invalid"),
         ("x = [1,", "TOML syntax error"),
+        ("[aca]\nq = 1e308", "aca.q=1e+308 is invalid"),  # a double, not a float32
+        ("[acor]\nxi = 1e-320", "acor.xi=1e-320 is invalid"),
     ],
 )
 def test_config_errors_exit_2_with_one_line(tmp_path, capsys, toml, message):
@@ -247,3 +249,25 @@ def test_run_time_estimate_by_hand():
     assert (
         cli._duration(42.0) == "42 s" and cli._duration(2044.0) == "34 min" and cli._duration(7200) == "2.0 h"
     )
+
+
+@pytest.mark.parametrize(
+    "toml,cause",
+    [
+        ("generations = 6\n[simulation]\nsteps = 1", "simulation.steps = 1: too few ticks"),
+        ("generations = 6\n[simulation]\ndt = 1e-7", "the robot drives 0.0016 cm in the whole run"),
+    ],
+)
+def test_a_flat_landscape_is_an_error_not_a_tuned_result(tmp_path, capsys, toml, cause):
+    # Every candidate scores the same: the first ant's gains would be printed as "tuned".
+    path = tmp_path / "c.toml"
+    path.write_text(toml)
+    code, out, err = run(capsys, "tune", "--config", str(path), "--out", str(tmp_path / "o"))
+    assert code == 2, err
+    assert err.startswith("wfjax: error: every candidate scored ") and "the landscape is flat" in err
+    assert cause in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o" / "result.json").exists()
+    # the API returns the result and says so in its diagnostics; a real run is not flagged
+    flat = wfjax.tune(wfjax.load_config(path))
+    assert flat.diagnostics["flat_landscape"] and "landscape is flat" in flat.diagnostics["warnings"][0]
+    assert not wfjax.tune(wfjax.TuneConfig(generations=6)).diagnostics["flat_landscape"]

@@ -2,6 +2,7 @@
 
 import dataclasses
 import math
+import re
 
 import numpy as np
 import pytest
@@ -237,7 +238,7 @@ def _star(points=5, radius=100.0):
         ),
         (
             lambda: wfjax.TuneConfig(simulation=wfjax.SimulationConfig(crash_weight=1e308)),
-            r"simulation.crash_weight=1e\+308 is invalid: must be small enough for float32",
+            r"simulation.crash_weight=1e\+308 is invalid: must be a finite number .* that float32 holds",
         ),
         (
             lambda: wfjax.TuneConfig(
@@ -263,3 +264,28 @@ def test_what_float64_can_hold_is_accepted():
     # a simple concave room and a touching-free polyline pass
     wfjax.CourseConfig(preset="custom", polygon=[[0, 0], [300, 0], [300, 300], [150, 100], [0, 300]])
     wfjax.CourseConfig(preset="custom", polyline=[[0, 0], [100, 0], [100, 100]])
+
+
+@pytest.mark.parametrize(
+    ("section", "field"),
+    [
+        ("aca", "q"),
+        ("aca", "eta0"),
+        ("aca", "tau0"),
+        ("acor", "xi"),
+        ("acor", "q"),
+        ("adam", "learning_rate"),
+        ("ga", "mutation_scale"),
+        ("evosax", "std_init"),
+    ],
+)
+@pytest.mark.parametrize("value", [1e308, 1e-320])
+def test_numbers_a_double_holds_but_float32_does_not_are_refused(section, field, value, recwarn):
+    # 1e308 would be inf and 1e-320 a denormal XLA flushes to 0 once in float32: refused when
+    # the section is built, with the field, the value and the range, before any NumPy warning.
+    cls = type(getattr(wfjax.TuneConfig(), section))
+    with pytest.raises(
+        ValueError, match=re.escape(f"{section}.{field}={value!r} is invalid: ") + ".*float32 holds"
+    ):
+        cls(**{field: value})
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]

@@ -367,6 +367,10 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
         gains = tuple(float(g) for g in best_gains[s])
         loop = type(loops)(*(v[s] for v in loops))
         checks = diagnostics.diagnose(gains, summary["fitness"], draws[s], summary, config, loop)
+        flat = diagnostics.flat_landscape(histories[s], draws[s], summary["fitness"], summary, config)
+        checks["flat_landscape"] = flat is not None
+        if flat is not None:
+            checks["warnings"].insert(0, flat)
         results.append(
             TuneResult(gains, summary["fitness"], histories[s], timing, config, summary, versions(), checks)
         )

@@ -11,6 +11,12 @@ from typing import Any
 
 import numpy as np
 
+# Every number reaches JAX as float32 unless simulation.precision is float64: a magnitude
+# float32 cannot hold (past its largest, or below its smallest normal) would be inf or a
+# denormal that XLA flushes to 0.
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+FLOAT32_TINY = float(np.finfo(np.float32).tiny)
+
 
 def fail(name: str, value: Any, allowed: str) -> None:
     raise ValueError(f"{name}={value!r} is invalid: must be {allowed}")
@@ -24,7 +30,7 @@ def number(
     low_open: bool = False,
     high_open: bool = False,
 ) -> float:
-    """Check a finite real number in a range; return it as float."""
+    """Check a finite real number in a range that float32 can hold; return it as float."""
     lo = "-inf" if low is None else repr(low)
     hi = "inf" if high is None else repr(high)
     allowed = (
@@ -40,6 +46,12 @@ def number(
         fail(name, value, allowed)
     if high is not None and (v > high or (high_open and v == high)):
         fail(name, value, allowed)
+    if v != 0.0 and not FLOAT32_TINY <= abs(v) <= FLOAT32_MAX:
+        fail(
+            name,
+            value,
+            f"{allowed} that float32 holds (0, or a magnitude in [{FLOAT32_TINY:.3g}, {FLOAT32_MAX:.3g}])",
+        )
     return v
 
 

@@ -186,6 +186,7 @@ def _tune_one(cfg):
     )
     with _INTERRUPTS:
         result = wfjax.tune(cfg, progress=_progress(cfg.optimizer))
+    _refuse_flat(result)
     t = result.timing
     print(
         f"{cfg.optimizer.upper()} on {cfg.course.preset}, seed {cfg.seed}: {format_gains(result.gains, cfg)}"
@@ -273,6 +274,12 @@ def _compile_trajectory(cfg) -> concurrent.futures.Future:
     future = pool.submit(wfjax.simulate, np.zeros(3), cfg)
     pool.shutdown(wait=False)
     return future
+
+
+def _refuse_flat(result) -> None:
+    """A run that could not tell gains apart is an error, not a result (nothing is written)."""
+    if result.diagnostics.get("flat_landscape"):
+        raise UsageError(result.diagnostics["warnings"][0])
 
 
 def cmd_tune(args) -> int:

@@ -155,6 +155,38 @@ def unmet_requirements(d: dict, requirements) -> list[str]:
     return missed
 
 
+FLAT_TOLERANCE = 1e-6  # relative: candidates this close score "the same"
+
+
+def flat_landscape(history, draws: np.ndarray, fitness: float, summary: dict, cfg) -> str | None:
+    """Why the run could not tell gains apart, or None if it could: every generation's best
+    equals its mean (all its candidates scored alike) and the result's perturbed draws score
+    as it does. The reason names the fields to change where it can."""
+    scale = max(abs(float(fitness)), 1e-30)
+    spread = np.abs(np.asarray(history.generation_best) - np.asarray(history.mean_fitness))
+    if spread.max(initial=0.0) > FLAT_TOLERANCE * scale:
+        return None
+    if np.abs(np.asarray(draws) - fitness).max(initial=0.0) > FLAT_TOLERANCE * scale:
+        return None
+    m, r = cfg.simulation, cfg.robot
+    driven = r.speed * m.steps * m.dt
+    if m.steps <= 2:
+        cause = f"simulation.steps = {m.steps}: too few ticks for the gains to act"
+    elif driven < r.body_radius:
+        cause = (
+            f"the robot drives {driven:.3g} cm in the whole run (robot.speed x simulation.steps x "
+            "simulation.dt): too little for the gains to act"
+        )
+    elif summary.get("crashed") and summary.get("crash_step", m.steps) <= 2:
+        cause = (
+            f"every candidate hits a wall at step {summary['crash_step']} (simulation.dt = {m.dt:g} s "
+            f"moves the robot {r.speed * m.dt:.3g} cm per tick)"
+        )
+    else:
+        cause = "nothing in the run depends on the gains"
+    return f"every candidate scored {float(fitness):.6g}: the landscape is flat, nothing was tuned ({cause})"
+
+
 def diagnose(gains, fitness: float, draws: np.ndarray, run, cfg, margins_of_one=None) -> dict:
     """All checks of one result, with ``warnings``: one line of advice for each that fails.
 
