@@ -265,6 +265,26 @@ def test_export_errors(tuned, capsys, tmp_path):
         export.c_header(result, prefix="gains")
 
 
+def test_an_edited_result_does_not_reach_a_robot(tuned, capsys, tmp_path):
+    # Gains and history edited together, the fitness kept: the file loads (it is consistent),
+    # but export re-scores the gains and refuses; so does validate. A minimize result too.
+    path, result = tuned
+    data = json.loads(path.read_text())
+    data["gains"] = [g * 1.2 for g in data["gains"]]
+    data["history"]["best_gains"][-1] = data["gains"]
+    edited = tmp_path / "edited.json"
+    edited.write_text(json.dumps(data))
+    wfjax.TuneResult.from_json(edited)
+    for command in (["export", edited], ["validate", edited, "--out", tmp_path / "v"]):
+        code, out, err = run(capsys, *command)
+        assert code == 2 and out == "", err
+        assert "result.fitness=" in err and "its gains score" in err and "nothing exported" in err
+    mine = wfjax.minimize(lambda g: jnp.sum(g**2, axis=1), wfjax.TuneConfig(generations=3))
+    with pytest.raises(ValueError, match="a minimize result"):
+        export.verify(mine)
+    export.verify(result)  # the file as tune wrote it passes
+
+
 def test_strings_from_a_result_file_cannot_inject_code(tmp_path):
     # A crafted version string (a comment's end, a newline, a directive) reaches every format
     # reduced to a safe alphabet: the header still compiles to nothing but its own defines.

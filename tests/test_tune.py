@@ -154,6 +154,17 @@ def _small_result_dict():
         (lambda d: {**d, "history": {"best_fitness": []}}, r"result.history has keys \['best_fitness'\]"),
         (lambda d: {**d, "timing": [1, 2, 3]}, r"result.timing is a list: must be an object"),
         (lambda d: {**d, "config": {**d["config"], "population": 0}}, r"population=0 is invalid"),
+        # tampered: numbers as strings, gains out of the box, gains or fitness edited alone
+        (lambda d: {**d, "gains": [str(g) for g in d["gains"]]}, r"result.gains=\['.*'\] is invalid"),
+        (lambda d: {**d, "gains": [5.0, 0.0, 0.0]}, r"result.gains=\(5.0, 0.0, 0.0\) is invalid: must lie"),
+        (
+            lambda d: {**d, "gains": [d["gains"][0] * 1.5, *d["gains"][1:]]},
+            r"must be the run's best, result.history.best_gains\[-1\] = .* \(was the file edited\?\)",
+        ),
+        (
+            lambda d: {**d, "fitness": d["fitness"] * 0.5},
+            r"result.fitness=.* must be the run's best, result.history.best_fitness\[-1\]",
+        ),
     ],
 )
 def test_from_json_validates_the_whole_document(tmp_path, tamper, message):

@@ -19,7 +19,6 @@ import numpy as np
 from wfjax import diagnostics, driver, margins, native, objective, optimizers
 from wfjax.config import TuneConfig
 from wfjax.driver import Progress
-from wfjax.optimizers.base import sanitize
 from wfjax.results import TuneResult, versions
 
 
@@ -225,7 +224,9 @@ def minimize_seeds(
     configs = [dataclasses.replace(cfg, seed=seed) for seed in seeds]
     carry, histories, timing = driver.run(configs, _with_spin_gather(obj, cfg), args, progress)
     best = np.asarray(carry.best_gains)
-    fitness = np.asarray(sanitize(obj.fitness(best, args)))
+    # the best value fn returned during the run (the history's last entry): a second call of fn
+    # could differ (noise, a batch-dependent fn) and contradict the history
+    fitness = np.asarray(carry.best_fitness)
     never = [seeds[k] for k in range(len(seeds)) if not np.isfinite(carry.best_fitness[k])]
     if never:
         raise ValueError(

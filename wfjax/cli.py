@@ -367,6 +367,7 @@ def cmd_export(args) -> int:
     from wfjax.results import TuneResult
 
     result = TuneResult.from_json(args.result)
+    export.verify(result)  # the gains a robot runs must be the gains that scored
     text = export.export(result, args.format, units=args.units, node=args.node)
     if args.out is None:
         sys.stdout.write(text)
@@ -382,12 +383,13 @@ def cmd_export(args) -> int:
 def cmd_validate(args) -> int:
     import importlib.util
 
-    from wfjax import validate
+    from wfjax import export, validate
     from wfjax.results import TuneResult
 
     if importlib.util.find_spec("mujoco") is None:
         raise UsageError("wfjax validate --engine mujoco needs MuJoCo: pip install 'wfjax[mujoco]'")
     result = TuneResult.from_json(args.result)
+    export.verify(result)
     out = Path(args.out) if args.out is not None else Path(args.result).parent
     with _output(out, args.force, validate.FILES):
         with _INTERRUPTS:

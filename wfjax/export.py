@@ -53,6 +53,25 @@ def safe_text(value, limit: int = 80) -> str:
     return _SAFE.sub("?", str(value))[:limit]
 
 
+def verify(result, rtol: float = 1e-4) -> None:
+    """Re-score a result's gains on its own config before they go to a robot: a ValueError
+    if it is not a tune result (``minimize``'s gains are for another function) or if its
+    stored fitness is not what the gains score (an edited file, or another model)."""
+    if not result.summary:
+        raise ValueError(
+            "result.summary is empty: a minimize result (its gains are for your function); "
+            "only tune results export"
+        )
+    import wfjax
+
+    scored = float(wfjax.evaluate(result.gains, result.config)[0])
+    if not math.isclose(scored, result.fitness, rel_tol=rtol, abs_tol=1e-12):
+        raise ValueError(
+            f"result.fitness={result.fitness!r} is invalid: its gains score {scored!r} on its config "
+            "(was the file edited, or written by another model?); nothing exported"
+        )
+
+
 def config_digest(config) -> str:
     """First 16 hex digits of the SHA-256 of the config's canonical JSON: which config it was."""
     text = json.dumps(config.to_dict(), sort_keys=True, separators=(",", ":"))

@@ -19,15 +19,44 @@ from wfjax.config import TuneConfig
 def _numbers(name: str, value, shape: tuple, allow_inf: bool = True) -> np.ndarray:
     """``value`` as a float64 array of ``shape``: real numbers, never NaN (nor inf unless allowed)."""
     try:
+        kind = np.asarray(value).dtype.kind
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError(f"{name}={value!r:.80} is invalid: must be numbers of shape {shape}") from None
+        kind = "O"
+    if kind not in "biuf":  # strings ("0.3") would convert: a number is written as a number
+        raise ValueError(f"{name}={value!r:.80} is invalid: must be numbers of shape {shape}")
     if isinstance(value, bool) or np.asarray(value).dtype == bool or arr.shape != shape:
         raise ValueError(f"{name} has shape {arr.shape}: must be real numbers of shape {shape}")
     bad = np.isnan(arr) | (~np.isfinite(arr) if not allow_inf else False)
     if np.any(bad):
         raise ValueError(f"{name} holds {'NaN' if np.any(np.isnan(arr)) else 'inf'}: must be finite numbers")
     return arr
+
+
+def _check_consistent(gains: np.ndarray, fitness: float, history: History, config) -> None:
+    """A result's gains inside its search box, and its gains and fitness those of the last
+    entry of its history (what every run writes): an edited file fails here."""
+    lower, upper = config.gain_bounds
+    slack = 1e-6 * (upper - lower)
+    if np.any(gains < lower - slack) or np.any(gains > upper + slack):
+        raise ValueError(
+            f"result.gains={tuple(gains.tolist())} is invalid: must lie in the config's search box "
+            f"{tuple(lower.tolist())} .. {tuple(upper.tolist())}"
+        )
+    if len(history.best_gains) == 0:
+        return
+    last = history.best_gains[-1]
+    if np.any(np.abs(gains - last) > 1e-6 * np.maximum(1.0, np.abs(last))):
+        raise ValueError(
+            f"result.gains={tuple(gains.tolist())} is invalid: must be the run's best, "
+            f"result.history.best_gains[-1] = {tuple(last.tolist())} (was the file edited?)"
+        )
+    best = float(history.best_fitness[-1])
+    if np.isfinite(best) and abs(fitness - best) > 1e-6 * max(1.0, abs(best)):
+        raise ValueError(
+            f"result.fitness={fitness!r} is invalid: must be the run's best, "
+            f"result.history.best_fitness[-1] = {best!r} (was the file edited?)"
+        )
 
 
 def _history_length(config) -> int:
@@ -179,6 +208,7 @@ class TuneResult:
         timing = Timing(
             *(float(_numbers(f"result.timing.{k}", data["timing"][k], ())) for k in Timing._fields)
         )
+        _check_consistent(gains, float(fitness), history, config)
         diagnostics = data.get("diagnostics", {})  # absent in results of the first round
         if not isinstance(diagnostics, dict):
             raise ValueError(f"result.diagnostics is a {type(diagnostics).__name__}: must be an object")
