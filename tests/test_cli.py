@@ -99,6 +99,8 @@ def test_config_errors_exit_2_with_one_line(tmp_path, capsys, toml, message):
             "argument --gains: 'nan' is invalid: must be a finite number",
         ),
         ([], "the following arguments are required: command"),
+        (["tune", "--out", ""], "--out '' is invalid: must name a file or folder (. for this one)"),
+        (["export", "r.json", "--out", " "], "--out ' ' is invalid"),
     ],
 )
 def test_argument_errors_exit_2_with_one_line(tmp_path, capsys, argv, message):

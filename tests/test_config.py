@@ -289,3 +289,30 @@ def test_numbers_a_double_holds_but_float32_does_not_are_refused(section, field,
     ):
         cls(**{field: value})
     assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+
+
+WRONG_TYPES = [3, 2.5, "x", [1, 2], [[1, 2]], {"a": 1}, True, [], [1, 2, 3], ["a", "b", "c"]]
+
+
+def _fields():
+    base = wfjax.TuneConfig()
+    for f in dataclasses.fields(base):
+        section = getattr(base, f.name)
+        if dataclasses.is_dataclass(section):
+            yield from ((f.name, g.name) for g in dataclasses.fields(section))
+        else:
+            yield (f.name, None)
+
+
+def test_a_value_of_the_wrong_type_in_any_field_is_a_value_error():
+    # Every field of every section, given an integer where a list is expected, a list where a
+    # number is, a string, a table, a bool: accepted or refused with a ValueError naming the
+    # field, never a TypeError traceback (the CLI's one-line contract rests on it).
+    for section, field in _fields():
+        for value in WRONG_TYPES:
+            data = {section: value} if field is None else {section: {field: value}}
+            name = section if field is None else f"{section}.{field}"
+            try:
+                wfjax.TuneConfig.from_dict(data)
+            except ValueError as err:  # this field, or another that a cross-field check names
+                assert re.match(r"[a-z_0-9.\[\]]+=.* is invalid: ", str(err)), (name, value, err)

@@ -640,6 +640,12 @@ def main(argv=None) -> int:
                         file=sys.stderr,
                     )
             args = build_parser().parse_args(argv)
+            for flag in ("out", "report"):
+                value = getattr(args, flag, None)
+                if isinstance(value, str) and not value.strip():
+                    raise UsageError(
+                        f"--{flag} {value!r} is invalid: must name a file or folder (. for this one)"
+                    )
             return args.func(args)
     except SystemExit as exc:  # --help
         return int(exc.code or 0)

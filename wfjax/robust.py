@@ -70,6 +70,8 @@ class RobustConfig:
             if getattr(self, name) == getattr(RobustConfig, name):
                 object.__setattr__(self, name, value)
         integer("robust.samples", self.samples, 0, 4096)
+        if isinstance(self.courses, str) or not isinstance(self.courses, (list, tuple)):
+            fail("robust.courses", self.courses, f"a list of course presets from {_course.PRESETS}")
         courses = tuple(self.courses)
         for k, name in enumerate(courses):
             choice(f"robust.courses[{k}]", name, _course.PRESETS)

@@ -112,14 +112,14 @@ def stages(name: str) -> tuple[str, ...]:
     Raises:
         ValueError: an unknown optimiser, or a later stage that cannot start from given gains.
     """
-    parts = tuple(name.split("+")) if isinstance(name, str) else (name,)
+    parts = tuple(name.split("+")) if isinstance(name, str) else ()
     followers = tuple(n for n in registered() if _REGISTRY[n].stage_steps)
     allowed = (
         f"one of {registered()} or a chain such as 'aca+{followers[0]}'"
         if followers
         else f"one of {registered()}"
     )
-    if any(p not in _REGISTRY for p in parts):
+    if not parts or any(p not in _REGISTRY for p in parts):
         raise ValueError(f"optimizer={name!r} is invalid: must be {allowed}")
     for later in parts[1:]:
         if _REGISTRY[later].stage_steps is None:

@@ -36,7 +36,7 @@ class EncodingConfig:
         if self.preset == "custom":
             le = self.leading_exponent
             if (
-                le is None
+                not isinstance(le, (list, tuple))
                 or len(le) != 3
                 or not all(
                     isinstance(e, (int, np.integer)) and not isinstance(e, bool) and -9 <= e <= 9 for e in le
@@ -48,7 +48,8 @@ class EncodingConfig:
             object.__setattr__(self, "leading_exponent", tuple(int(e) for e in le))
         else:
             preset_le = ENCODING_PRESETS[self.preset]
-            if self.leading_exponent is not None and tuple(self.leading_exponent) != preset_le:
+            le = self.leading_exponent
+            if le is not None and (not isinstance(le, (list, tuple)) or tuple(le) != preset_le):
                 fail(
                     "encoding.leading_exponent",
                     self.leading_exponent,

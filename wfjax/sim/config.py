@@ -61,6 +61,8 @@ class CourseConfig:
             object.__setattr__(self, "polyline", points("course.polyline", self.polyline, 2))
             _simple_path("course.polyline", self.polyline, closed=False)
         extra = []
+        if not isinstance(self.extra_walls, (list, tuple)):
+            fail("course.extra_walls", self.extra_walls, "a list of segments [[x1, y1], [x2, y2]]")
         for k, seg in enumerate(self.extra_walls):
             pts = points(f"course.extra_walls[{k}]", seg, 2)
             if len(pts) != 2:
