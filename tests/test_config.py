@@ -6,6 +6,9 @@ import re
 
 import numpy as np
 import pytest
+import reference
+from hypothesis import given
+from hypothesis import strategies as st
 
 import wfjax
 
@@ -316,3 +319,23 @@ def test_a_value_of_the_wrong_type_in_any_field_is_a_value_error():
                 wfjax.TuneConfig.from_dict(data)
             except ValueError as err:  # this field, or another that a cross-field check names
                 assert re.match(r"[a-z_0-9.\[\]]+=.* is invalid: ", str(err)), (name, value, err)
+
+
+@given(st.lists(st.integers(-3, 3), min_size=8, max_size=8))
+def test_the_vectorised_crossing_test_is_the_scalar_one(coords):
+    # Small integer coordinates: many collinear, touching and shared-end cases.
+    from wfjax.sim.config import _crossing_pairs
+
+    a, b, c, d = (np.array([coords[k : k + 2]], float) for k in range(0, 8, 2))
+    assert bool(_crossing_pairs(a, b, c, d)[0]) == reference.segments_cross(a[0], b[0], c[0], d[0])
+
+
+def test_a_ten_thousand_vertex_room_is_checked_and_a_crossing_in_it_found():
+    t = np.linspace(0, 2 * np.pi, 10_000, endpoint=False)
+    r = 300 + 20 * np.sin(37 * t)
+    room = np.stack([400 + r * np.cos(t), 400 + r * np.sin(t)], 1)
+    wfjax.CourseConfig(preset="custom", polygon=room.tolist())
+    crossed = room.copy()
+    crossed[[4000, 4001]] = crossed[[4001, 4000]]  # a bow tie: edges 3999 and 4001 cross
+    with pytest.raises(ValueError, match=r"a simple polygon \(edges 3999 and 4001 cross\)"):
+        wfjax.CourseConfig(preset="custom", polygon=crossed.tolist())

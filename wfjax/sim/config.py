@@ -126,39 +126,72 @@ class CourseConfig:
         return self.geometry().walls
 
 
-def _segments_cross(a, b, c, d) -> bool:
-    """Whether segments ab and cd share a point (touching included), float64."""
+def _crossing_pairs(a, b, c, d) -> np.ndarray:
+    """Per pair of segments ab and cd ((P, 2) arrays each), whether they share a point
+    (touching included), vectorised (tests/reference.py has the scalar form)."""
 
     def orient(p, q, r):
-        return np.sign((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))
+        return np.sign((q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0]))
 
     def on(p, q, r):  # r on segment pq, given collinear
-        return min(p[0], q[0]) <= r[0] <= max(p[0], q[0]) and min(p[1], q[1]) <= r[1] <= max(p[1], q[1])
+        return np.all((np.minimum(p, q) <= r) & (r <= np.maximum(p, q)), axis=1)
 
     o1, o2, o3, o4 = orient(a, b, c), orient(a, b, d), orient(c, d, a), orient(c, d, b)
-    if o1 != o2 and o3 != o4:
-        return True
-    return any(
-        o == 0 and on(p, q, r) for o, p, q, r in ((o1, a, b, c), (o2, a, b, d), (o3, c, d, a), (o4, c, d, b))
+    touch = (
+        ((o1 == 0) & on(a, b, c))
+        | ((o2 == 0) & on(a, b, d))
+        | ((o3 == 0) & on(c, d, a))
+        | ((o4 == 0) & on(c, d, b))
     )
+    return ((o1 != o2) & (o3 != o4)) | touch
+
+
+_PAIRS_PER_CHUNK = 1 << 22  # candidate pairs tested at once (a few tens of MB)
 
 
 def _simple_path(name: str, pts, closed: bool) -> None:
     """Reject a repeated vertex and edges that cross or touch (other than neighbours at their
-    shared vertex): a pentagram is not a room."""
+    shared vertex): a pentagram is not a room. A sweep over the edges sorted by their left
+    end: only pairs whose x ranges overlap are tested, vectorised (a 10,000-vertex room takes
+    a fraction of a second; the pure Python pair loop took minutes)."""
     arr = np.asarray(pts, dtype=np.float64)
-    n = len(arr)
-    for k in range(n):
-        for j in range(k):
-            if np.array_equal(arr[k], arr[j]):
-                fail(name, pts, f"distinct vertices (vertex {k} repeats vertex {j}: {arr[k].tolist()})")
-    edges = [(arr[k], arr[(k + 1) % n]) for k in range(n if closed else n - 1)]
-    m = len(edges)
-    for i in range(m):
-        for j in range(i + 1, m):
-            adjacent = j == i + 1 or (closed and i == 0 and j == m - 1)
-            if not adjacent and _segments_cross(*edges[i], *edges[j]):
-                fail(name, pts, f"a simple {'polygon' if closed else 'polyline'} (edges {i} and {j} cross)")
+    _, first, inverse = np.unique(arr, axis=0, return_index=True, return_inverse=True)
+    earliest = first[inverse.reshape(-1)]  # per vertex, the first vertex equal to it
+    repeats = np.flatnonzero(earliest != np.arange(len(arr)))
+    if len(repeats):
+        k, j = int(repeats[0]), int(earliest[repeats[0]])
+        fail(name, pts, f"distinct vertices (vertex {k} repeats vertex {j}: {arr[k].tolist()})")
+    starts = arr if closed else arr[:-1]
+    ends = np.roll(arr, -1, axis=0) if closed else arr[1:]
+    m = len(starts)
+    low, high = np.minimum(starts, ends), np.maximum(starts, ends)
+    order = np.argsort(low[:, 0], kind="stable")
+    # for the edge at sorted position p, the later ones whose left end is left of its right end
+    reach = np.searchsorted(low[order, 0], high[order, 0], side="right")
+    counts = np.maximum(reach - np.arange(m) - 1, 0)
+    found = []
+    position = 0
+    while position < m:
+        stop = position + 1
+        total = counts[position]
+        while stop < m and total + counts[stop] <= _PAIRS_PER_CHUNK:
+            total += counts[stop]
+            stop += 1
+        rows = np.repeat(np.arange(position, stop), counts[position:stop])
+        offsets = np.arange(len(rows)) - np.repeat(
+            np.cumsum(counts[position:stop]) - counts[position:stop], counts[position:stop]
+        )
+        e, f = order[rows], order[rows + 1 + offsets]
+        e, f = np.minimum(e, f), np.maximum(e, f)
+        keep = np.all((low[e] <= high[f]) & (low[f] <= high[e]), axis=1)
+        keep &= (f != e + 1) & ~(closed & (e == 0) & (f == m - 1))
+        e, f = e[keep], f[keep]
+        crossing = _crossing_pairs(starts[e], ends[e], starts[f], ends[f])
+        found.extend(zip(e[crossing].tolist(), f[crossing].tolist(), strict=True))
+        position = stop
+    if found:
+        e, f = min(found)
+        fail(name, pts, f"a simple {'polygon' if closed else 'polyline'} (edges {e} and {f} cross)")
 
 
 @dataclass(frozen=True)
