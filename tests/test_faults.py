@@ -3,6 +3,7 @@
 Each runs the real command in a subprocess (signals and file systems are involved).
 """
 
+import dataclasses
 import os
 import signal
 import subprocess
@@ -205,7 +206,7 @@ def test_a_run_that_cannot_fit_in_memory_is_refused_before_it_runs(monkeypatch):
     import wfjax
     from wfjax import driver
 
-    monkeypatch.setattr(driver, "available_memory", lambda: 2**10)  # a machine with 1 KiB free
+    monkeypatch.setattr(driver, "memory_limits", lambda: [(2**10, "a test's 1 KiB")])
     compiled = []
     real_compile = driver._compiled_chunk
     monkeypatch.setattr(
@@ -218,13 +219,42 @@ def test_a_run_that_cannot_fit_in_memory_is_refused_before_it_runs(monkeypatch):
     assert not compiled
     # past the estimate, XLA's own account of the compiled program is checked before it runs
     monkeypatch.setattr(driver, "CANDIDATE_BYTES", 0)
+    monkeypatch.setattr(driver, "STATE_COPIES", 0)
     driver._COMPILED.clear()
     with pytest.raises(
-        ValueError, match=r"this run needs about .* GiB \(XLA: .* but 0.00 GiB is available: reduce"
+        ValueError,
+        match=r"this run needs about .* GiB \(XLA: .* but 0.00 GiB is available \(a test's 1 KiB\): reduce",
     ):
         wfjax.tune(cfg)
     assert compiled
     driver._COMPILED.clear()  # the refused program must not be the cached one for later tests
+
+
+def test_the_memory_check_counts_the_optimisers_state(monkeypatch):
+    import wfjax
+    from wfjax import driver
+
+    # 60,000 archive entries x (3 gains + 1 fitness) x 4 bytes, three copies: 2.9 MB on top
+    monkeypatch.setattr(driver, "memory_limits", lambda: [(3_000_000, "a test's 3 MB")])
+    cfg = wfjax.TuneConfig(optimizer="acor", population=8, generations=2, chunk=2)
+    big = dataclasses.replace(cfg, acor=wfjax.ACORConfig(archive_size=60_000))
+    with pytest.raises(
+        ValueError, match=r"\+ the acor state 3 x 0.00 GiB.*reduce .* or the acor state \(acor.archive_size\)"
+    ):
+        wfjax.tune(big)
+    driver._COMPILED.clear()
+
+
+def test_a_process_limit_is_a_memory_limit():
+    # ulimit -v (RLIMIT_AS), not only the machine's free memory: the tightest one is named.
+    code = (
+        "import resource; from wfjax import driver; held = driver._status_bytes('VmSize'); "
+        "resource.setrlimit(resource.RLIMIT_AS, (held + 2**30, resource.RLIM_INFINITY)); "
+        "have, what = min(driver.memory_limits()); print(round(have / 2**30, 1), what)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split(" ", 1)[1].strip() == "the process's address-space limit (ulimit -v)"
+    assert 0.9 <= float(out.split()[0]) <= 1.0
 
 
 def test_long_trajectories_are_decimated_for_plotting():

@@ -106,45 +106,114 @@ def _compiled_chunk(carry, first, args, opt_params, optimizer, objective, length
     return executable, time.perf_counter() - start
 
 
-def available_memory() -> int | None:
-    """Bytes of memory the machine can still give (MemAvailable), None where unknown."""
+def _read_number(path: str) -> int | None:
+    try:
+        with open(path) as f:
+            text = f.read().strip()
+        return int(text) if text.isdigit() else None
+    except OSError:
+        return None
+
+
+def _status_bytes(key: str) -> int | None:
+    """A ``/proc/self/status`` size (``VmSize``, ``VmData``) in bytes."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith(key + ":"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def memory_limits() -> list[tuple[int, str]]:
+    """(bytes this process can still get, what limits it) for every limit that applies: the
+    machine's MemAvailable, the container's cgroup (v2 or v1) limit less its usage, and the
+    process's address-space and data limits (``ulimit -v``, ``-d``) less what it holds."""
+    limits = []
     try:
         with open("/proc/meminfo") as f:
             for line in f:
                 if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
+                    limits.append((int(line.split()[1]) * 1024, "the machine's available memory"))
     except OSError:
-        pass
+        try:
+            limits.append(
+                (os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"), "the machine's free memory")
+            )
+        except (ValueError, OSError, AttributeError):
+            pass
+    for limit_path, usage_path in (
+        ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
+        ("/sys/fs/cgroup/memory/memory.limit_in_bytes", "/sys/fs/cgroup/memory/memory.usage_in_bytes"),
+    ):
+        limit, usage = _read_number(limit_path), _read_number(usage_path)
+        if limit is not None and usage is not None and limit < 1 << 60:
+            limits.append((max(limit - usage, 0), "the container's memory limit (cgroup)"))
+            break
     try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return None
+        import resource
+
+        for which, key, name in (
+            (resource.RLIMIT_AS, "VmSize", "the process's address-space limit (ulimit -v)"),
+            (resource.RLIMIT_DATA, "VmData", "the process's data limit (ulimit -d)"),
+        ):
+            soft = resource.getrlimit(which)[0]
+            held = _status_bytes(key)
+            if soft != resource.RLIM_INFINITY and held is not None:
+                limits.append((max(soft - held, 0), name))
+    except (ImportError, OSError, ValueError):
+        pass
+    return limits
 
 
-# XLA's temporaries per candidate of a generation chunk, measured (float32, default model):
-# ACA 750, GA 600, ACOR 180 bytes; robust scenarios run one after another and add none.
-CANDIDATE_BYTES = 1024
+def available_memory() -> int | None:
+    """Bytes this process can still get: the tightest of ``memory_limits``, None where unknown."""
+    limits = memory_limits()
+    return min(limits)[0] if limits else None
+
+
+# Resident memory per candidate of a generation chunk, measured (float32, default model): a
+# population of 1e7 peaked at 14.4 GB (1.44 KiB per candidate); robust scenarios run one
+# after another and add none. An optimiser's own state (an ACOR archive) comes on top, at
+# STATE_COPIES times its size (the state, the next state, a sort's temporaries).
+CANDIDATE_BYTES = 1536
+STATE_COPIES = 3
 
 
 def _refuse_if_short(need: float, how: str, knobs: str) -> None:
-    """A ValueError when ``need`` bytes are more than 80% of ``available_memory``."""
-    have = available_memory()
-    if have is not None and need > 0.8 * have:
+    """A ValueError when ``need`` bytes are more than 80% of the tightest memory limit."""
+    limits = memory_limits()
+    if not limits:
+        return
+    have, what = min(limits)
+    if need > 0.8 * have:
         gib = 2.0**30
         raise ValueError(
-            f"this run needs about {need / gib:.2f} GiB ({how}) but {have / gib:.2f} GiB is available: "
-            f"reduce {knobs}"
+            f"this run needs about {need / gib:.2f} GiB ({how}) but {have / gib:.2f} GiB is available "
+            f"({what}): reduce {knobs}"
         )
 
 
-def check_memory_estimate(candidates: int, colonies: int) -> None:
-    """Refuse, before compiling, a run whose candidates alone (``CANDIDATE_BYTES`` each) would
-    need more than 80% of the memory the machine has; ``check_memory`` checks XLA's own account
-    once it is compiled."""
+def check_memory_estimate(candidates: int, colonies: int, state_bytes: int = 0, optimizer: str = "") -> None:
+    """Refuse, before compiling, a run whose candidates (``CANDIDATE_BYTES`` each) and
+    optimiser state (``STATE_COPIES`` x ``state_bytes``) would need more than 80% of the
+    memory this process can get; ``check_memory`` checks XLA's own account once compiled."""
+    state = (
+        f" + the {optimizer} state {STATE_COPIES} x {state_bytes / 2.0**30:.2f} GiB" if state_bytes else ""
+    )
+    knobs = f"population x colonies ({colonies} colonies now)"
+    if state_bytes:
+        knobs += (
+            f" or the {optimizer} state (acor.archive_size)"
+            if optimizer == "acor"
+            else " or the state's size"
+        )
     _refuse_if_short(
-        candidates * CANDIDATE_BYTES,
-        f"estimated before compiling: {candidates} candidates x about {CANDIDATE_BYTES} bytes",
-        f"population x colonies ({colonies} colonies now)",
+        candidates * CANDIDATE_BYTES + STATE_COPIES * state_bytes,
+        f"estimated before compiling: {candidates} candidates x about {CANDIDATE_BYTES} bytes{state}",
+        knobs,
     )
 
 
@@ -228,7 +297,6 @@ def run(configs, objective, args, progress: Progress | None = None):
         concatenated in the histories and summed in the timing.
     """
     names = optimizers.stages(configs[0].optimizer)
-    check_memory_estimate(len(configs) * configs[0].population, len(configs))
     carry = None
     histories = None
     compile_s = run_s = 0.0
@@ -258,6 +326,8 @@ def _first_carry(cfg, optimizer, seeds, opt_params, objective, args):
     thread while the first chunk compiles here from the carry's shapes; returns (carry, the
     chunk's compile seconds). The chunk is then in the cache for ``_run_chunks``."""
     shapes = jax.eval_shape(_init_carry, optimizer, seeds, opt_params)
+    state_bytes = sum(leaf.size * leaf.dtype.itemsize for leaf in jax.tree_util.tree_leaves(shapes.opt_state))
+    check_memory_estimate(len(seeds) * cfg.population, len(seeds), state_bytes, cfg.optimizer.split("+")[0])
     with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
         init = pool.submit(_init_carry, optimizer, seeds, opt_params)
         length = min(cfg.chunk, cfg.generations)

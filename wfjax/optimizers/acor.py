@@ -44,7 +44,7 @@ class ACORConfig:
     guide: str = "ant"
 
     def __post_init__(self):
-        integer("acor.archive_size", self.archive_size, 2)
+        integer("acor.archive_size", self.archive_size, 2, 1_000_000)  # 3 gains: far past any use
         number("acor.q", self.q, 0.0, low_open=True)
         number("acor.xi", self.xi, 0.0, low_open=True)
         choice("acor.guide", self.guide, ("ant", "dimension"))
