@@ -288,3 +288,23 @@ def test_ctrl_c_stops_a_study_after_a_batch_and_resume_finishes_it(tmp_path):
     assert proc.returncode == 0, err
     colonies = [int(line.split(",")[0]) for line in (out / "results.csv").read_text().splitlines()[1:]]
     assert colonies == list(range(20))
+
+
+def test_write_errors_name_the_target_not_the_temporary_file(tmp_path):
+    # Renaming the temporary file onto a folder fails (as root too): the error names the target.
+    target = tmp_path / "w.yaml"
+    target.mkdir()
+    with pytest.raises(IsADirectoryError) as caught:
+        files.write_text(target, "x")
+    assert caught.value.filename == str(target) and ".tmp" not in str(caught.value)
+    assert [p.name for p in tmp_path.iterdir()] == ["w.yaml"]  # and the temporary file is gone
+
+
+def test_a_file_that_is_not_utf8_is_one_line_naming_it(tmp_path, capsys):
+    from wfjax import cli
+
+    bad = tmp_path / "c.toml"
+    bad.write_bytes(b"generations = 3\n# caf\xe9\n")
+    assert cli.main(["tune", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"wfjax: error: config file {bad} is not UTF-8 text (invalid continuation byte at byte 21)"

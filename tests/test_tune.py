@@ -182,3 +182,19 @@ def test_a_result_of_another_version_loads_with_a_warning(tmp_path):
     with pytest.warns(UserWarning, match=r"written by jax 0.4.1 \(this is "):
         back = wfjax.TuneResult.from_json(path)
     assert back.gains == tuple(data["gains"])
+
+
+def test_the_command_line_prints_a_warning_as_one_line(monkeypatch, capsys):
+    import warnings
+
+    from wfjax import cli
+
+    def warn():
+        warnings.warn("wfjax: something\n  to know", UserWarning, stacklevel=1)
+        warnings.warn("a numpy matter", RuntimeWarning, stacklevel=1)
+
+    monkeypatch.setattr(cli, "compilation_cache_dir", lambda: warn())
+    assert cli.main(["tune", "--help"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["wfjax: warning: something to know", "wfjax: warning: RuntimeWarning: a numpy matter"]
+    assert warnings.showwarning is not cli._one_line_warning  # given back

@@ -620,10 +620,21 @@ def compilation_cache_dir() -> str | None:
     return os.path.join(base, "wfjax", "xla")
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    """Python's warnings as one line each, "wfjax: warning: ...", without the source line."""
+    kind = "" if category is UserWarning else f"{category.__name__}: "
+    text = " ".join(str(message).split())
+    print(f"wfjax: warning: {kind}{text.removeprefix('wfjax: ')}", file=sys.stderr if file is None else file)
+
+
 def main(argv=None) -> int:
+    import warnings
+
     from wfjax import files  # no JAX: the handlers go in before JAX loads
 
     args = None
+    shown = warnings.showwarning
+    warnings.showwarning = _one_line_warning
     try:
         with _INTERRUPTS:  # from here on, a signal is one line and an untouched output folder
             _INTERRUPTS.committed = False
@@ -672,3 +683,5 @@ def main(argv=None) -> int:
         where = f": {err.filename}" if err.filename else ""
         print(f"wfjax: error: could not write{where}: {err.strerror or err}", file=sys.stderr)
         return IO_ERROR
+    finally:
+        warnings.showwarning = shown

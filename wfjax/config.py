@@ -218,7 +218,10 @@ def load_config(path: str | Path) -> TuneConfig:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ValueError(f"{path}: TOML syntax error: {err}") from None
-    return TuneConfig.from_dict(resolve_paths(data, Path(path).resolve().parent))
+    try:
+        return TuneConfig.from_dict(resolve_paths(data, Path(path).resolve().parent))
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from None
 
 
 def resolve_paths(data: dict, folder: Path) -> dict:

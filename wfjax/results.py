@@ -232,4 +232,7 @@ class TuneResult:
             data = json.loads(text)
         except json.JSONDecodeError as err:
             raise ValueError(f"{path}: not valid JSON: {err}") from None
-        return cls.from_dict(data)
+        try:
+            return cls.from_dict(data)
+        except ValueError as err:  # which file it was, as the JSON and TOML errors say
+            raise ValueError(f"{path}: {err}") from None
