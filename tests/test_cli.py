@@ -61,6 +61,22 @@ def test_simulate(tmp_path, capsys):
     assert "(mse + 2 x turn effort)" in out  # the fitness includes the effort term: say so
 
 
+def test_simulate_a_result_file_on_its_own_config(tmp_path, capsys):
+    # A result of a corridor run: simulate RESULT.json drives the corridor with its gains
+    # (not the L room with the default gains) and reports the result's own fitness.
+    cfg = wfjax.TuneConfig(generations=4, course=wfjax.CourseConfig(preset="corridor"))
+    result = wfjax.tune(cfg)
+    path = tmp_path / "result.json"
+    result.to_json(path)
+    code, out, err = run(capsys, "simulate", str(path), "--out", str(tmp_path / "s"))
+    assert code == 0, err
+    assert out.startswith("corridor, Kp=") and f"fitness {result.fitness:.4f}" in out
+    code, _, err = run(
+        capsys, "simulate", str(path), "--gains", "0.3", "0", "0.3", "--out", str(tmp_path / "t")
+    )
+    assert code == 2 and "takes its gains and config from the result" in err
+
+
 @pytest.mark.parametrize(
     "toml,message",
     [

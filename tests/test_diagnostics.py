@@ -124,3 +124,17 @@ def test_warnings_say_what_failed():
     assert "on its clamp on 100.0% of the straight steps" in text
     assert "heading RMS on the straights is 20.0 deg" in text
     assert "changes the fitness by +50% (median)" in text
+
+
+def test_a_run_shorter_than_a_lap_is_named_in_the_warnings():
+    # The L room's followed wall is 800 cm; 400 steps at 20 cm/s x 0.05 s drive half of it.
+    short = wfjax.TuneConfig(generations=3, simulation=wfjax.SimulationConfig(steps=400))
+    result = wfjax.tune(short)
+    expected = (
+        "the run drives 400 cm, 0.50 of a lap of the followed wall (800 cm): the tuner sees only part "
+        "of the course; simulation.steps = 800 drives one lap"
+    )
+    assert expected in result.diagnostics["warnings"]
+    assert diagnostics.short_of_a_lap(wfjax.TuneConfig()) is None  # the default drives a lap
+    open_course = wfjax.TuneConfig(course=wfjax.CourseConfig(preset="straight"))
+    assert diagnostics.short_of_a_lap(open_course) is None  # no lap to drive

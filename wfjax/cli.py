@@ -342,13 +342,24 @@ def cmd_simulate(args) -> int:
     import wfjax
     from wfjax import plotting
 
-    cfg = _config(args)
+    if args.result is not None:
+        from wfjax.results import TuneResult
+
+        if args.config or args.gains:
+            raise UsageError(
+                "wfjax simulate RESULT.json takes its gains and config from the result: "
+                "drop --config and --gains"
+            )
+        result = TuneResult.from_json(args.result)
+        cfg, gains = result.config, result.gains
+    else:
+        cfg, gains = _config(args), tuple(args.gains or (0.3, 0.0, 0.3))
     out = Path(args.out)
-    label = f"Kp={args.gains[0]:g} Ki={args.gains[1]:g} Kd={args.gains[2]:g}"
+    label = f"Kp={gains[0]:g} Ki={gains[1]:g} Kd={gains[2]:g}"
     names = ["path.png", "error.png", *(["run.gif"] if args.animate else [])]
     with _output(out, args.force, names):
         with _INTERRUPTS:
-            tr = wfjax.simulate(tuple(args.gains), cfg)
+            tr = wfjax.simulate(gains, cfg)
         occupancy = plotting.course_map(cfg)
         plotting.save(plotting.plot_path(tr, [label], occupancy=occupancy), out / "path.png")
         plotting.save(plotting.plot_error(tr), out / "error.png")
@@ -556,10 +567,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="carry on from the stages an interrupted run finished (same config, seeds, generations)",
     )
     rep.set_defaults(func=cmd_reproduce)
-    sim = sub.add_parser("simulate", help="simulate one gain set and draw its path")
+    sim = sub.add_parser("simulate", help="simulate one gain set (or a result's) and draw its path")
     _common(sim, "wfjax-simulate")  # its own folder: a simulate --force never mixes with a tune
+    sim.add_argument("result", nargs="?", help="a result.json: its gains on its own config (map included)")
     sim.add_argument(
-        "--gains", type=_finite_float, nargs=3, default=(0.3, 0.0, 0.3), metavar=("KP", "KI", "KD")
+        "--gains", type=_finite_float, nargs=3, metavar=("KP", "KI", "KD"), help="default 0.3 0 0.3"
     )
     sim.add_argument(
         "--animate", action="store_true", help="also write run.gif: the robot driving the course"

@@ -155,6 +155,23 @@ def unmet_requirements(d: dict, requirements) -> list[str]:
     return missed
 
 
+def short_of_a_lap(cfg) -> str | None:
+    """A warning when a closed course's run drives less than one lap of its followed wall (the
+    tuner never sees the rest of the room), with the steps that would drive one; else None."""
+    from wfjax.api import lap_length
+
+    lap = lap_length(cfg)
+    m, speed = cfg.simulation, cfg.robot.speed
+    driven = speed * m.steps * m.dt
+    if lap is None or driven >= lap:
+        return None
+    return (
+        f"the run drives {driven:.0f} cm, {driven / lap:.2f} of a lap of the followed wall ({lap:.0f} cm): "
+        f"the tuner sees only part of the course; simulation.steps = {math.ceil(lap / (speed * m.dt))} "
+        "drives one lap"
+    )
+
+
 FLAT_TOLERANCE = 1e-6  # relative: candidates this close score "the same"
 
 
@@ -208,6 +225,9 @@ def diagnose(gains, fitness: float, draws: np.ndarray, run, cfg, margins_of_one=
     out["closed_loop_stable"] = margins.closed_loop_stable(gains, model)
     warnings = []
     robot = cfg.robot
+    short = short_of_a_lap(cfg)
+    if short:
+        warnings.append(short)
     if robot.body_radius < robot.wheel_reach:
         warnings.append(
             f"robot.body_radius = {robot.body_radius:g} cm is inside the wheels' reach "
