@@ -5,6 +5,7 @@ import csv
 import json
 import os
 import re
+import shutil
 import socket
 import subprocess
 import sys
@@ -87,6 +88,10 @@ def test_grid_order_groups_and_columns():
             "the combination course.preset='l_room', aca.beta=-2.0 is invalid: aca.beta=-2.0 is invalid",
         ),
         ({"base": {"generatons": 3}}, "unknown key 'generatons'; did you mean 'generations'?"),
+        (  # refused from the axes' lengths, before a million configs are built (about an hour)
+            {"axes": {f"aca.{k}": [0.5 + j for j in range(100)] for k in ("alpha", "beta", "q")}},
+            "axes give 1,000,000 combinations (100 x 100 x 100): at most 10,000 in one study",
+        ),
     ],
 )
 def test_a_bad_study_is_refused_before_anything_runs(data, message):
@@ -225,3 +230,27 @@ def test_resume_refuses_a_table_of_other_columns(tmp_path):
     (out / study.TABLE).write_text("colony,seed,fitness\n")
     with pytest.raises(ValueError, match="not this study's table"):
         study.run_study(s, out, resume=True, progress=None)
+
+
+@pytest.mark.parametrize(
+    ("garble", "message"),
+    [
+        (lambda text: text + "oops,1,2\n", r"line 8: 3 fields where the header has \d+"),
+        (
+            lambda text: text.replace(",1.0,", ",9.0,", 1),
+            r"line 2: aca.beta='9.0' is not one of the axis's values",
+        ),
+        (lambda text: text + text.splitlines()[1] + "\n", r"line 8: colony='0' is not a new colony of 0..5"),
+    ],
+)
+def test_a_report_refuses_a_table_with_garbage_rows(uninterrupted, tmp_path, capsys, garble, message):
+    folder = tmp_path / "copy"
+    shutil.copytree(uninterrupted.parent, folder)
+    table = folder / study.TABLE
+    table.write_text(garble(table.read_text()))
+    assert cli.main(["study", "--report", str(folder)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("wfjax: error: ") and re.search(message, err), err
+    assert (
+        not (folder / "report.md").exists() or (folder / "report.md").stat().st_mtime <= table.stat().st_mtime
+    )

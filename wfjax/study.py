@@ -41,6 +41,7 @@ import difflib
 import io
 import itertools
 import json
+import math
 import os
 import time
 import tomllib
@@ -73,6 +74,9 @@ RESULTS = (
 INTEGERS = ("generations_to_stabilise", "crashed")  # results written as integers
 TIMING = ("batch", "compile_s", "run_s")  # per batch; they differ between runs
 MAX_SEEDS = 1_000_000
+# Every combination is built and checked as a TuneConfig before anything runs (about 3 ms
+# each on a 2-core box): 10,000 take half a minute; a million would sit silent for most of an hour.
+MAX_COMBINATIONS = 10_000
 
 
 class Batch(NamedTuple):
@@ -229,6 +233,14 @@ def study_from_dict(data: dict, folder: str | Path = ".") -> Study:
         if len({json.dumps(v, sort_keys=True) for v in values}) != len(values):
             fail(f"axes.{name!r}", values, "distinct values")
         parsed.append((name, tuple(values)))
+    sizes = [len(values) for _, values in parsed]
+    count = math.prod(sizes)
+    if count > MAX_COMBINATIONS:
+        shape = " x ".join(str(n) for n in sizes)
+        raise ValueError(
+            f"axes give {count:,} combinations ({shape}): at most {MAX_COMBINATIONS:,} in one study "
+            "(each is built and checked before anything runs); split the study or drop an axis"
+        )
     combinations, grid = [], []
     for combo in itertools.product(*(values for _, values in parsed)):
         grid.append(combo)
@@ -285,9 +297,22 @@ def _rows(study: Study, colonies, payload: np.ndarray) -> str:
     return buffer.getvalue()
 
 
-def read_table(folder) -> dict:
-    """The table of a study folder as {column: list of str values} (complete rows only)."""
-    header, rows = _read_rows(Path(folder) / TABLE)
+def read_table(folder, strict: bool = False) -> dict:
+    """The table of a study folder as {column: list of str values} (complete rows only).
+
+    ``strict``: a row with another number of fields than the header (other than a torn last
+    line, written when a run stopped) is a ValueError naming its line, not a row left out."""
+    path = Path(folder) / TABLE
+    header, rows = _read_rows(path)
+    if strict:
+        lines = list(csv.reader(io.StringIO(path.read_text())))
+        torn = not path.read_text().endswith("\n")
+        for number, row in enumerate(lines[1:], start=2):
+            if len(row) != len(header) and not (torn and number == len(lines)):
+                raise ValueError(
+                    f"{path} line {number}: {len(row)} fields where the header has {len(header)}: "
+                    "not a row of this study's table"
+                )
     return {name: [row[k] for row in rows] for k, name in enumerate(header)}
 
 

@@ -14,8 +14,36 @@ from wfjax import files, study
 QUANTILES = (25, 50, 75)
 
 
-def _values(column) -> np.ndarray:
-    return np.asarray([float(v) for v in column], dtype=np.float64)
+def _values(column, name: str = "", path: Path | None = None) -> np.ndarray:
+    """A numeric column; a cell that is not a number is a ValueError naming its line."""
+    out = np.empty(len(column))
+    for k, v in enumerate(column):
+        try:
+            out[k] = float(v)
+        except ValueError:
+            raise ValueError(f"{path} line {k + 2}: {name}={v!r} is not a number") from None
+    return out
+
+
+def _check_rows(table: dict, stored: dict, path: Path) -> None:
+    """The columns a report reads are there, colonies are distinct whole numbers below the
+    study's count, and each axis cell is one of the axis's values: else a ValueError naming
+    the line (a report must not summarise a table it cannot trust)."""
+    needed = ["colony", *stored["axes"], "final_fitness", "generations_to_stabilise"]
+    missing = [c for c in needed if c not in table]
+    if missing:
+        raise ValueError(f"{path}: no column {', '.join(missing)}: not this study's table")
+    total = int(np.prod([len(v) for v in stored["axes"].values()])) * len(stored["seeds"])
+    seen = set()
+    for k, colony in enumerate(table["colony"]):
+        if not colony.isdigit() or int(colony) >= total or colony in seen:
+            raise ValueError(f"{path} line {k + 2}: colony={colony!r} is not a new colony of 0..{total - 1}")
+        seen.add(colony)
+    for name in stored["axes"]:
+        levels = set(_levels(stored, name))
+        for k, cell in enumerate(table[name]):
+            if cell not in levels:
+                raise ValueError(f"{path} line {k + 2}: {name}={cell!r} is not one of the axis's values")
 
 
 def _levels(stored: dict, name: str) -> list[str]:
@@ -26,7 +54,8 @@ def _levels(stored: dict, name: str) -> list[str]:
 def axis_summary(table: dict, stored: dict) -> dict:
     """{axis: {value: {"n", "final_fitness": (q25, q50, q75), "generations_to_stabilise": ...}}}
     over every colony with that value (all seeds and all other axes' values)."""
-    fitness, generations = _values(table["final_fitness"]), _values(table["generations_to_stabilise"])
+    fitness = _values(table["final_fitness"], "final_fitness")
+    generations = _values(table["generations_to_stabilise"], "generations_to_stabilise")
     out = {}
     for name in stored["axes"]:
         column = np.asarray(table[name])
@@ -57,7 +86,10 @@ def write_report(folder) -> Path:
     folder = Path(folder)
     stored = json.loads(files.read_text(folder / study.STUDY, "study file (study.json)"))
     files.read_text(folder / study.TABLE, "study table")  # a clear error when it is missing
-    table = study.read_table(folder)
+    table = study.read_table(folder, strict=True)
+    _check_rows(table, stored, folder / study.TABLE)
+    for name in ("final_fitness", "generations_to_stabilise"):
+        _values(table[name], name, folder / study.TABLE)
     rows = len(table.get("colony", []))
     if not rows:
         raise ValueError(f"{folder / study.TABLE} has no rows yet: run the study first")
