@@ -1,0 +1,38 @@
+"""The README's and docs' code blocks as pasted: Python blocks run in a fresh folder, TOML
+blocks load as configs (a map block without its map file: everything else in it)."""
+
+import re
+import tomllib
+from pathlib import Path
+
+import pytest
+
+import wfjax
+
+ROOT = Path(__file__).resolve().parent.parent
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+
+
+def blocks(language: str):
+    for page in PAGES:
+        for k, body in enumerate(re.findall(rf"```{language}\n(.*?)```", page.read_text(), re.S)):
+            yield pytest.param(body, id=f"{page.name}-{k}")
+
+
+@pytest.mark.parametrize("body", list(blocks("python")))
+def test_python_blocks_run_as_pasted(body, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    exec(compile(body, "README block", "exec"), {"__name__": "__readme__"})
+
+
+@pytest.mark.parametrize("body", list(blocks("toml")))
+def test_toml_blocks_are_configs(body):
+    data = tomllib.loads(body)
+    if "map" in data.get("course", {}):  # its map file is the user's: check the rest
+        data = {**data, "course": {}}
+    if "axes" in data or "base" in data:
+        from wfjax import study
+
+        study.study_from_dict(data)
+    else:
+        wfjax.TuneConfig.from_dict(data)
