@@ -254,3 +254,28 @@ def test_a_report_refuses_a_table_with_garbage_rows(uninterrupted, tmp_path, cap
     assert (
         not (folder / "report.md").exists() or (folder / "report.md").stat().st_mtime <= table.stat().st_mtime
     )
+
+
+def test_a_report_breaks_an_optimiser_axis_down_per_problem(tmp_path, capsys):
+    # aca.beta over two courses whose fitness scales differ: its pooled medians mix them, so
+    # the report gives each course's median per beta too, computed here from the table.
+    spec = {"seeds": [1, 2], "batch": 8, "base": BASE}
+    spec["axes"] = {"course.preset": ["l_room", "corridor"], "aca.beta": [1.0, 5.0]}
+    out = study.run_study(study.study_from_dict(spec), tmp_path / "s", progress=None).parent
+    assert cli.main(["study", "--report", str(out)]) == 0, capsys.readouterr().err
+    text = (out / "report.md").read_text()
+    assert "course.preset change the problem and its fitness scale" in text
+    assert "| value | course.preset=l_room | course.preset=corridor |" in text
+    table = rows(out / study.TABLE)
+    for beta in ("1.0", "5.0"):
+        cells = [
+            np.median(
+                [
+                    float(r["final_fitness"])
+                    for r in table
+                    if r["aca.beta"] == beta and r["course.preset"] == c
+                ]
+            )
+            for c in ("l_room", "corridor")
+        ]
+        assert f"| {beta} | {cells[0]:.5g} | {cells[1]:.5g} |" in text

@@ -12,6 +12,37 @@ import numpy as np
 from wfjax import files, study
 
 QUANTILES = (25, 50, 75)
+# Axes in these sections change the problem (the course, the robot, the objective...): its
+# fitness scale changes with them (the corridor's fitness is a third of the L room's), so an
+# optimiser axis's medians are also given per combination of them.
+PROBLEM_SECTIONS = ("course", "robot", "sensor", "controller", "simulation", "robust", "requirements")
+
+
+def problem_axes(stored: dict) -> list[str]:
+    """The study's axes that change the problem rather than the optimiser."""
+    return [name for name in stored["axes"] if name.split(".")[0] in PROBLEM_SECTIONS]
+
+
+def per_problem(table: dict, stored: dict, name: str) -> tuple[list[str], dict]:
+    """(problem labels, {value of axis ``name``: [median final fitness per problem, or None]}):
+    axis ``name``'s medians within each combination of the problem axes."""
+    import itertools
+
+    problems = problem_axes(stored)
+    fitness = _values(table["final_fitness"], "final_fitness")
+    combos = list(itertools.product(*(_levels(stored, p) for p in problems)))
+    labels = [", ".join(f"{p}={v}" for p, v in zip(problems, combo, strict=True)) for combo in combos]
+    column = np.asarray(table[name])
+    out = {}
+    for level in _levels(stored, name):
+        medians = []
+        for combo in combos:
+            pick = column == level
+            for p, v in zip(problems, combo, strict=True):
+                pick &= np.asarray(table[p]) == v
+            medians.append(float(np.median(fitness[pick])) if pick.any() else None)
+        out[level] = medians
+    return labels, out
 
 
 def _values(column, name: str = "", path: Path | None = None) -> np.ndarray:
@@ -106,6 +137,13 @@ def write_report(folder) -> Path:
         f"generations to stabilise (within 1% of the final best) median {np.median(generations):.0f}.",
         "",
     ]
+    problems = problem_axes(stored)
+    if problems:
+        lines += [
+            f"Each axis's table pools the other axes. {', '.join(problems)} change the problem and its "
+            "fitness scale, so every other axis is also broken down per problem below its table.",
+            "",
+        ]
     figures = []
     for name, levels in summary.items():
         lines += [
@@ -124,6 +162,18 @@ def write_report(folder) -> Path:
             lines.append(
                 f"| {level} | {s['n']} | {f50:.5g} | {f25:.5g}-{f75:.5g} | {g50:.0f} | {g25:.0f}-{g75:.0f} |"
             )
+        if problems and name not in problems:
+            labels, medians = per_problem(table, stored, name)
+            lines += [
+                "",
+                f"Median final fitness per problem ({', '.join(problems)}):",
+                "",
+                "| value | " + " | ".join(labels) + " |",
+                "|---|" + "---:|" * len(labels),
+            ]
+            for level, row in medians.items():
+                cells = " | ".join("" if m is None else f"{m:.5g}" for m in row)
+                lines.append(f"| {level} | {cells} |")
         column = np.asarray(table[name])
         fig, (ax_f, ax_g) = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
         present = [lv for lv in levels if levels[lv]["n"]]
