@@ -264,6 +264,8 @@ def test_run_time_estimate_by_hand():
     assert driver.estimated_run_seconds(robust) == pytest.approx(
         10 * (4096 * 50 * 800 * per_step / spread + driver.GENERATION_S)
     )
+    margins = dataclasses.replace(cfg, requirements=wfjax.RequirementsConfig(min_phase_margin=30.0))
+    assert driver.estimated_run_seconds(margins) == pytest.approx(want + 10 * 50 * driver.MARGINS_S)
     assert (
         cli._duration(42.0) == "42 s" and cli._duration(2044.0) == "34 min" and cli._duration(7200) == "2.0 h"
     )

@@ -236,15 +236,22 @@ def check_memory(executable, colonies: int) -> None:
 # The rollout's cost per candidate-step on one device, ns: a fixed part (plant, controller,
 # bookkeeping) and one per ray-wall pair, measured on this project's 2-core Xeon (default model,
 # float32: 13.3 ms per generation of 1000 candidates x 800 steps on 2 devices, in blocks of 128);
-# plus a fixed cost per generation (ask, tell, dispatch) of about 0.7 ms.
-STEP_NS, PAIR_NS, GENERATION_S = 6.5, 0.65, 0.7e-3
+# plus a fixed cost per generation (ask, tell, dispatch, the history): 2.5 ms, fitted so that the
+# default run (3.7 ms per generation of 50, measured quiet) is estimated 4% high and 1000
+# candidates 20% high (0.7 ms, the ask and tell alone, made the default run's estimate 0.41 s
+# for a 1.11-1.21 s run).
+STEP_NS, PAIR_NS, GENERATION_S = 6.5, 0.65, 2.5e-3
+# [requirements]: each candidate's margins (a 256-point grid with bisection) per generation, s,
+# measured the same way (default ACA: 6.2 ms per generation of 50 against 3.7 ms without)
+MARGINS_S = 50e-6
 
 
 def estimated_run_seconds(cfg, colonies: int = 1) -> float:
     """A rough estimate (within a factor of about 2 on the machine it was measured on, more
     elsewhere) of the run time of ``colonies`` colonies of ``cfg``, compile excluded: the
     candidate-steps of every generation (every robust scenario counted) times ``STEP_NS`` +
-    ``PAIR_NS`` x rays x walls, over the devices used, plus ``GENERATION_S`` per generation."""
+    ``PAIR_NS`` x rays x walls, over the devices used, plus ``GENERATION_S`` per generation and,
+    with ``[requirements]``, ``MARGINS_S`` per candidate."""
     from wfjax import devices
 
     walls = len(cfg.geometry.walls)
@@ -255,6 +262,8 @@ def estimated_run_seconds(cfg, colonies: int = 1) -> float:
     scenarios = max(1, cfg.robust.samples)
     spread = devices.batch_devices(candidates)
     per_generation = candidates * scenarios * steps * per_step / spread + GENERATION_S
+    if cfg.requirements.active:
+        per_generation += candidates * MARGINS_S
     return cfg.generations * per_generation
 
 
