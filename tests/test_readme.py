@@ -20,6 +20,7 @@ def blocks(language: str):
 
 
 @pytest.mark.parametrize("body", list(blocks("python")))
+@pytest.mark.filterwarnings("ignore:wfjax.use_cpu_cores")  # the test's process started JAX already
 def test_python_blocks_run_as_pasted(body, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     exec(compile(body, "README block", "exec"), {"__name__": "__readme__"})
