@@ -4,12 +4,13 @@
 (``wfjax.export.controller_json``, SI units) alone, none of wfjax's model:
 
 - a chassis disc of ``body_radius`` on a free joint, two driven spherical wheels on hinges at
-  ``wheel_base``, a frictionless caster behind the axle, each wall a thin box standing on the
+  ``wheel_base`` (of the plant's radii: ``wheel_radius_mismatch`` apart), a frictionless
+  caster behind the axle, each wall a thin box standing on the
   exported segment (its face ``WALL_THICKNESS / 2`` off it);
 - one MuJoCo ``rangefinder`` per ray at ``sensor_origin`` and ``ray_angles`` (a miss reads
   ``max_range``, as the export says);
 - each wheel driven by a velocity servo whose command passes MuJoCo's first-order actuator
-  filter (``dyntype="filter"``): the wheel's speed follows a command step with the exported
+  filter (``dyntype="filterexact"``): the wheel's speed follows a command step with the exported
   ``motor_tau`` through contact, friction and the robot's inertia, as measured below.
 
 It runs the exported law (``Law``, written from the file's ``law`` text) at the control
