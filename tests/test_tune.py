@@ -185,6 +185,7 @@ def test_a_result_of_another_version_loads_with_a_warning(tmp_path):
 
 
 def test_the_command_line_prints_a_warning_as_one_line(monkeypatch, capsys):
+    import logging
     import warnings
 
     from wfjax import cli
@@ -192,9 +193,11 @@ def test_the_command_line_prints_a_warning_as_one_line(monkeypatch, capsys):
     def warn():
         warnings.warn("wfjax: something\n  to know", UserWarning, stacklevel=1)
         warnings.warn("a numpy matter", RuntimeWarning, stacklevel=1)
+        logging.getLogger("matplotlib.font_manager").warning("Matplotlib is building the font cache")
 
     monkeypatch.setattr(cli, "compilation_cache_dir", lambda: warn())
     assert cli.main(["tune", "--help"]) == 0
     err = capsys.readouterr().err.splitlines()
     assert err == ["wfjax: warning: something to know", "wfjax: warning: RuntimeWarning: a numpy matter"]
     assert warnings.showwarning is not cli._one_line_warning  # given back
+    assert logging.getLogger("matplotlib").level == logging.NOTSET  # and matplotlib's level

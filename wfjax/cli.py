@@ -640,6 +640,7 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
 
 
 def main(argv=None) -> int:
+    import logging
     import warnings
 
     from wfjax import files  # no JAX: the handlers go in before JAX loads
@@ -647,6 +648,11 @@ def main(argv=None) -> int:
     args = None
     shown = warnings.showwarning
     warnings.showwarning = _one_line_warning
+    # matplotlib logs notices of its own (the font cache being built on a first run) to stderr:
+    # not a line of this command's output
+    plots = logging.getLogger("matplotlib")
+    plots_level = plots.level
+    plots.setLevel(logging.ERROR)
     try:
         with _INTERRUPTS:  # from here on, a signal is one line and an untouched output folder
             _INTERRUPTS.committed = False
@@ -697,3 +703,4 @@ def main(argv=None) -> int:
         return IO_ERROR
     finally:
         warnings.showwarning = shown
+        plots.setLevel(plots_level)
