@@ -23,7 +23,6 @@ from pathlib import Path
 USAGE_ERROR = 2
 PARTIAL = ".wfjax-partial"  # reproduce's finished stages, for --resume
 IO_ERROR = 1
-INTERRUPTED = 130
 RESULT_FILES = ["result.json", "convergence.png", "path.png", "error.png"]
 COMPARE_FILES = ["aca.json", "ga.json", "convergence.png", "path.png", "error.png", "summary.md"]
 

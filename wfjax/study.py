@@ -302,21 +302,11 @@ def read_table(folder, strict: bool = False) -> dict:
 
     ``strict``: a row with another number of fields than the header (other than a torn last
     line, written when a run stopped) is a ValueError naming its line, not a row left out."""
-    path = Path(folder) / TABLE
-    header, rows = _read_rows(path)
-    if strict:
-        lines = list(csv.reader(io.StringIO(path.read_text())))
-        torn = not path.read_text().endswith("\n")
-        for number, row in enumerate(lines[1:], start=2):
-            if len(row) != len(header) and not (torn and number == len(lines)):
-                raise ValueError(
-                    f"{path} line {number}: {len(row)} fields where the header has {len(header)}: "
-                    "not a row of this study's table"
-                )
+    header, rows = _read_rows(Path(folder) / TABLE, strict)
     return {name: [row[k] for row in rows] for k, name in enumerate(header)}
 
 
-def _read_rows(path: Path) -> tuple[list[str], list[list[str]]]:
+def _read_rows(path: Path, strict: bool = False) -> tuple[list[str], list[list[str]]]:
     text = path.read_text()
     if text and not text.endswith("\n"):
         text = text[: text.rfind("\n") + 1]  # a torn last line: written when the run stopped
@@ -324,6 +314,13 @@ def _read_rows(path: Path) -> tuple[list[str], list[list[str]]]:
     if not lines:
         return [], []
     header, rows = lines[0], lines[1:]
+    if strict:
+        for number, row in enumerate(rows, start=2):
+            if len(row) != len(header):
+                raise ValueError(
+                    f"{path} line {number}: {len(row)} fields where the header has {len(header)}: "
+                    "not a row of this study's table"
+                )
     return header, [row for row in rows if len(row) == len(header)]
 
 
