@@ -20,7 +20,8 @@ the loop gain is
 
 with ``p = exp(-T / tau)``, ``b = T / (derivative_filter + T)``, ``a = 1 - b``. The clamps
 are ignored (a small-signal model). The margins are read off ``L(e^{j w T})`` on a log grid of
-w in (``LOW_FREQUENCY``, pi / T), each crossing refined by bisection:
+w in (``LOW_FREQUENCY``, pi / T), each crossing refined by
+regula falsi (Illinois, ``REFINEMENTS`` steps, to float precision):
 
 - phase margin (deg) and crossover (rad/s): the smallest ``180 + angle L`` over the gain
   crossovers (|L| = 1); delay margin (s): the smallest ``phase margin / crossover``;
@@ -48,7 +49,7 @@ import numpy as np
 
 LOW_FREQUENCY = 1e-2  # rad/s, the grid's lowest
 GRID = 256  # log-spaced frequencies
-BISECTIONS = 24
+REFINEMENTS = 8  # Illinois regula falsi steps per crossing
 MAX_VIOLATION = 10.0  # per requirement, in units of the requirement
 CROSSINGS = 4  # of each kind, the lowest in frequency, refined
 
@@ -149,11 +150,11 @@ def loop_model(cfg) -> LoopModel:
     )
 
 
-def frequency_response(gains, model: LoopModel, omega, xp=jnp):
-    """L(e^{j omega T}) of (N, 3) gains (cm units) at (F,) or (N, F) frequencies rad/s: (N, F).
-    ``xp``: the array module (``jax.numpy``, or ``numpy`` on the host)."""
-    gains = xp.asarray(gains)
-    w = xp.asarray(omega, gains.dtype) * model.dt
+def basis(model: LoopModel, omega, xp=jnp):
+    """The loop's response per unit gain at frequencies ``omega`` (rad/s, any shape): a tuple
+    (P, I, D) of complex arrays of that shape with ``L = kp P + ki I + kd D`` (L is linear in
+    the gains, so a candidate costs three products per frequency)."""
+    w = omega * model.dt
     half = xp.exp(0.5j * w)
     z = half * half
     z_minus_1 = 2j * xp.sin(0.5 * w) * half  # exact near w = 0, where z - 1 would cancel
@@ -164,17 +165,34 @@ def frequency_response(gains, model: LoopModel, omega, xp=jnp):
     a = 1.0 - b
     g2 = t * t * z_plus_1 / (2.0 * z_minus_1**2) - tau * t / z_minus_1 + tau * tau * (1.0 - p) / (z - p)
     g1 = t / z_minus_1 - tau * (1.0 - p) / (z - p)
-    plant = model.speed * g2 + model.sensor_x * g1
+    proportional = (model.speed * g2 + model.sensor_x * g1) * xp.exp(-1j * model.latency * w)  # z^-latency
+    return proportional, proportional * (t * z / z_minus_1), proportional * (b * z_minus_1 / (t * (z - a)))
+
+
+def frequency_response(gains, model: LoopModel, omega, xp=jnp):
+    """L(e^{j omega T}) of (N, 3) gains (cm units) at (F,) or (N, F) frequencies rad/s: (N, F).
+    ``xp``: the array module (``jax.numpy``, or ``numpy`` on the host)."""
+    gains = xp.asarray(gains)
+    proportional, integral, derivative = basis(model, xp.asarray(omega, gains.dtype), xp)
     kp, ki, kd = gains[:, 0:1], gains[:, 1:2], gains[:, 2:3]
-    pid = kp + ki * t * z / z_minus_1 + kd * b * z_minus_1 / (t * (z - a))
-    return pid * plant * xp.exp(-1j * model.latency * w)  # z^-latency
+    return kp * proportional + ki * integral + kd * derivative
 
 
 def _crossings(mask, grid, xp):
-    """The first ``CROSSINGS`` intervals of (N, F - 1) ``mask``: (lo, hi, valid), each (N, K)."""
-    rank = xp.cumsum(mask, axis=1) - 1
-    index = xp.stack([xp.argmax(mask & (rank == k), axis=1) for k in range(CROSSINGS)], axis=1)
-    valid = xp.take_along_axis(mask, index, 1)
+    """The first ``CROSSINGS`` intervals of (N, 2, F - 1) ``mask`` (two kinds of crossing) as
+    (N, 2 K) arrays (lo, hi, valid), the first kind's K then the second's. Found by K masked
+    minimum reductions over the positions, each O(F) (a cumulative sum lowers to an O(F^2)
+    window reduction on XLA's CPU backend, an argmax to a scalar loop)."""
+    size = mask.shape[-1]
+    position = xp.arange(size)
+    previous = xp.full(mask.shape[:-1], -1)
+    index = []
+    for _ in range(CROSSINGS):
+        previous = xp.min(xp.where(mask & (position > previous[..., None]), position, size), axis=-1)
+        index.append(previous)
+    index = xp.stack(index, axis=-1).reshape(mask.shape[0], -1)  # (N, 2 K)
+    valid = index < size
+    index = xp.minimum(index, size - 1)
     return grid[index], grid[index + 1], valid
 
 
@@ -184,66 +202,86 @@ def margins(gains, model: LoopModel) -> Margins:
     the model's numbers are traced."""
     gains = jnp.asarray(gains)
     numbers = jnp.asarray(model[:5], gains.dtype)
-    return _jitted(gains, numbers, model.latency)
+    grid, table = (jnp.asarray(a, gains.dtype) for a in _grid(model))
+    return _jitted(gains, numbers, model.latency, grid, table)
 
 
 def margins_numpy(gains, model: LoopModel) -> Margins:
     """``margins`` on the host in NumPy float64, the same code (no compile): a result's
     diagnostics."""
     with np.errstate(all="ignore"):
-        return _margins(np.asarray(gains, np.float64), model, np)
+        return _margins(np.asarray(gains, np.float64), model, np, *_grid(model))
+
+
+def _grid(model: LoopModel):
+    """The (F,) log grid of frequencies (rad/s) and the loop's basis on it, as a (6, F) real
+    table (real and imaginary parts of P, I, D), in NumPy float64 on the host: computed once
+    per model, never per candidate."""
+    low = math.log(LOW_FREQUENCY)
+    grid = np.exp(np.linspace(low, math.log(math.pi / model.dt * (1 - 1e-6)), GRID))
+    with np.errstate(all="ignore"):
+        parts = basis(model, grid, np)
+    return grid, np.stack([f(part) for part in parts for f in (np.real, np.imag)])
 
 
 @functools.partial(jax.jit, static_argnames="latency")
-def _jitted(gains, numbers, latency: int) -> Margins:
-    return _margins(gains, LoopModel(*numbers, latency), jnp)
+def _jitted(gains, numbers, latency: int, grid, table) -> Margins:
+    return _margins(gains, LoopModel(*numbers, latency), jnp, grid, table)
 
 
-def _margins(gains, model: LoopModel, xp) -> Margins:
+def _margins(gains, model: LoopModel, xp, grid, table) -> Margins:
     dtype = gains.dtype
     k = CROSSINGS
-    nyquist = xp.pi / model.dt
-    fraction = xp.linspace(0.0, 1.0, GRID, dtype=dtype)
-    low = math.log(LOW_FREQUENCY)
-    grid = xp.exp(low + fraction * (xp.log(nyquist * (1 - 1e-6)) - low))
-    values = frequency_response(gains, model, grid, xp)
-    magnitude, imag = xp.abs(values), xp.imag(values)
-    gain_lo, gain_hi, gain_cross = _crossings((magnitude[:, :-1] > 1) != (magnitude[:, 1:] > 1), grid, xp)
-    phase_lo, phase_hi, phase_cross = _crossings((imag[:, :-1] > 0) != (imag[:, 1:] > 0), grid, xp)
+    kp, ki, kd = gains[:, 0:1], gains[:, 1:2], gains[:, 2:3]
+    real = kp * table[0] + ki * table[2] + kd * table[4]
+    imag = kp * table[1] + ki * table[3] + kd * table[5]
+    above = real * real + imag * imag > 1.0  # |L| > 1, without a complex abs per grid point
+    positive = imag > 0
+    lo, hi, cross = _crossings(
+        xp.stack([above[:, :-1] != above[:, 1:], positive[:, :-1] != positive[:, 1:]], axis=1), grid, xp
+    )  # (N, 2 K): the gain crossings (|L| = 1), then the phase crossings (Im L = 0)
+    gain_cross, phase_cross = cross[:, :k], cross[:, k:]
 
-    def sign(w):  # |L| - 1 on the gain crossings' half, Im L on the phase crossings'
-        value = frequency_response(gains, model, w, xp)
-        return xp.concatenate([xp.abs(value[:, :k]) - 1.0, xp.imag(value[:, k:])], axis=1) > 0
+    gain_half = xp.arange(2 * k) < k
+    tiny = xp.finfo(dtype).tiny
 
-    lo = xp.concatenate([gain_lo, phase_lo], axis=1)
-    hi = xp.concatenate([gain_hi, phase_hi], axis=1)
-    below = sign(lo)
+    def level(x):  # log|L| on the gain crossings' half, sin(angle L) on the phase crossings'
+        real, imag = _response(gains, basis(model, xp.exp(x), xp))
+        size = xp.maximum(real * real + imag * imag, tiny)
+        return xp.where(gain_half, 0.5 * xp.log(size), imag / xp.sqrt(size))
 
-    def halve(_, bounds):  # bisection on log w, both kinds at once
-        lo, hi = bounds
-        mid = xp.sqrt(lo * hi)
-        same = sign(mid) == below
-        return xp.where(same, mid, lo), xp.where(same, hi, mid)
+    lo, hi = xp.log(lo), xp.log(hi)
+    at_lo, at_hi = level(lo), level(hi)
 
-    if xp is np:
-        for i in range(BISECTIONS):
-            lo, hi = halve(i, (lo, hi))
-    else:
-        lo, hi = jax.lax.fori_loop(0, BISECTIONS, halve, (lo, hi))
-    w = xp.sqrt(lo * hi)
-    at = frequency_response(gains, model, w, xp)
-    w_gain, at_gain, at_phase = w[:, :k], at[:, :k], at[:, k:]
+    def illinois(_, state):  # regula falsi on log w, both kinds at once; halves a stuck end
+        lo, hi, at_lo, at_hi = state
+        step = at_hi * (hi - lo) / (at_hi - at_lo)
+        new = hi - step
+        inside = xp.isfinite(new) & (new >= xp.minimum(lo, hi)) & (new <= xp.maximum(lo, hi))
+        new = xp.where(inside, new, 0.5 * (lo + hi))
+        at_new = level(new)
+        flipped = (at_new > 0) != (at_hi > 0)
+        lo, at_lo = xp.where(flipped, hi, lo), xp.where(flipped, at_hi, 0.5 * at_lo)
+        return lo, new, at_lo, at_new
 
-    phase = xp.where(gain_cross, xp.degrees(xp.angle(-at_gain)), xp.inf)  # 180 + angle L
+    state = (lo, hi, at_lo, at_hi)
+    for i in range(REFINEMENTS):  # unrolled: measured 10-25% faster than a fori_loop, same compile
+        state = illinois(i, state)
+    w = xp.exp(state[1])
+    real, imag = _response(gains, basis(model, w, xp))
+    w_gain = w[:, :k]
+
+    phase = xp.where(gain_cross, xp.degrees(xp.arctan2(-imag[:, :k], -real[:, :k])), xp.inf)  # 180 + angle L
     worst = xp.argmin(phase, axis=1)[:, None]
     phase_margin = xp.take_along_axis(phase, worst, 1)[:, 0]
     crossover = xp.where(xp.isfinite(phase_margin), xp.take_along_axis(w_gain, worst, 1)[:, 0], xp.inf)
     delay_margin = xp.min(xp.where(gain_cross, xp.maximum(xp.radians(phase), 0.0) / w_gain, xp.inf), 1)
 
-    on_negative_axis = phase_cross & (xp.real(at_phase) < 0)
-    level = -20.0 * xp.log10(xp.maximum(xp.abs(at_phase), xp.finfo(dtype).tiny))
-    gain_margin = xp.min(xp.where(on_negative_axis & (level > 0), level, xp.inf), axis=1)
-    lower = xp.max(xp.where(on_negative_axis & (level <= 0), level, -xp.inf), axis=1)
+    on_negative_axis = phase_cross & (real[:, k:] < 0)
+    size = xp.hypot(real[:, k:], imag[:, k:])
+    level_db = -20.0 * xp.log10(xp.maximum(size, xp.finfo(dtype).tiny))
+    gain_margin = xp.min(xp.where(on_negative_axis & (level_db > 0), level_db, xp.inf), axis=1)
+    lower = xp.max(xp.where(on_negative_axis & (level_db <= 0), level_db, -xp.inf), axis=1)
     finite = xp.all(xp.isfinite(gains), axis=1)
     worst_case = lambda v, bad: xp.where(finite & ~xp.isnan(v), v, bad)  # noqa: E731
     return Margins(
@@ -253,6 +291,15 @@ def _margins(gains, model: LoopModel, xp) -> Margins:
         worst_case(gain_margin, -xp.inf),
         worst_case(lower, 0.0),
     )
+
+
+def _response(gains, parts):
+    """(real, imag) of L for (N, 3) gains from ``basis`` parts of shape (F,) or (N, F)."""
+    kp, ki, kd = gains[:, 0:1], gains[:, 1:2], gains[:, 2:3]
+    proportional, integral, derivative = parts
+    real = kp * proportional.real + ki * integral.real + kd * derivative.real
+    imag = kp * proportional.imag + ki * integral.imag + kd * derivative.imag
+    return real, imag
 
 
 def closed_loop_poles(gains, model: LoopModel) -> np.ndarray:
