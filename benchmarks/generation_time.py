@@ -408,7 +408,8 @@ def main(argv=None):
     )
     args = parser.parse_args(argv)
     repeats = 20 if args.quick else 40
-    cfg = wfjax.TuneConfig()
+    # the unconstrained problem, the work the peers do too ([requirements] add margins per candidate)
+    cfg = wfjax.TuneConfig(requirements=wfjax.RequirementsConfig.none())
     out = {
         "devices": DEVICES,
         "device_kind": jax.devices()[0].device_kind,

@@ -87,7 +87,8 @@ def main() -> None:
     parser.add_argument("--config", type=Path, help="base configuration (default: the built-in one)")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
-    base = wfjax.load_config(args.config) if args.config else wfjax.TuneConfig()
+    unconstrained = wfjax.TuneConfig(requirements=wfjax.RequirementsConfig.none())  # the fitness alone
+    base = wfjax.load_config(args.config) if args.config else unconstrained
     seeds = list(range(3 if args.quick else args.seeds))
     if args.quick:
         base = dataclasses.replace(base, generations=100)

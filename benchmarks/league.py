@@ -43,6 +43,7 @@ MEALPY_ROBOT_SEEDS = 10
 ROOT = Path(__file__).resolve().parent.parent
 
 BOX = wfjax.TuneConfig().encoding
+UNCONSTRAINED = wfjax.RequirementsConfig.none()  # the league scores the paper's problem
 LOWER, UPPER = np.asarray(BOX.lower, np.float64), np.asarray(BOX.upper, np.float64)
 OPTIMUM = np.array([0.71, 0.23, 0.58])  # off-centre, inside the box
 
@@ -119,7 +120,9 @@ def _problem_fn(problem, cfg):
 
 
 def run_wfjax(problem, method, seeds, generations):
-    cfg = wfjax.TuneConfig(population=POPULATION, generations=generations, **WFJAX_METHODS[method])
+    cfg = wfjax.TuneConfig(
+        population=POPULATION, generations=generations, requirements=UNCONSTRAINED, **WFJAX_METHODS[method]
+    )
     if problem == "robot":
         results = wfjax.tune_seeds(cfg, seeds)
     else:
@@ -316,7 +319,7 @@ def main(argv=None):
     seeds = list(range(args.seeds or (5 if args.quick else 30)))
     generations = 60 if args.quick else 300
     budget = POPULATION * generations
-    cfg = wfjax.TuneConfig()
+    cfg = wfjax.TuneConfig(requirements=UNCONSTRAINED)
     start = time.perf_counter()
     peers = peers_available()
     all_runs, problems = {}, {}

@@ -154,7 +154,7 @@ def measure(count: int) -> dict:
 
     from wfjax import objective
 
-    cfg = wfjax.TuneConfig()
+    cfg = wfjax.TuneConfig(requirements=wfjax.RequirementsConfig.none())  # the rollout's work alone
     out = {"devices": wfjax.device_count()}
     start = time.perf_counter()
     result = wfjax.tune(cfg)
@@ -193,7 +193,7 @@ def kernels(count: int) -> dict:
 
     from wfjax import objective
 
-    obj, args = objective.nominal(wfjax.TuneConfig(), batch=1000)
+    obj, args = objective.nominal(wfjax.TuneConfig(requirements=wfjax.RequirementsConfig.none()), batch=1000)
     gains = jnp.asarray(np.random.default_rng(0).uniform(0, 1, (1000, 3)), jnp.float32)
     return fusion_profile(obj, gains, args)
 

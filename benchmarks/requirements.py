@@ -24,7 +24,7 @@ wfjax.use_cpu_cores()
 import numpy as np  # noqa: E402
 
 LEVELS = {
-    "none": wfjax.RequirementsConfig(),
+    "none": wfjax.RequirementsConfig.none(),
     "PM 30 deg, DM 100 ms": wfjax.RequirementsConfig(min_phase_margin=30.0, min_delay_margin=0.1),
     "PM 45 deg, DM 100 ms": wfjax.RequirementsConfig(min_phase_margin=45.0, min_delay_margin=0.1),
     "PM 45 deg, GM 6 dB, DM 150 ms": wfjax.RequirementsConfig(

@@ -77,7 +77,7 @@ def main(argv=None):
     parser.add_argument("--generations", type=int, default=100)
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
-    cfg = wfjax.TuneConfig(generations=args.generations)
+    cfg = wfjax.TuneConfig(generations=args.generations, requirements=wfjax.RequirementsConfig.none())
     robust = dataclasses.replace(
         cfg,
         robust=wfjax.RobustConfig(

@@ -34,11 +34,12 @@ import numpy as np  # noqa: E402
 
 from wfjax import objective, sim  # noqa: E402
 
-MARGINS = wfjax.RequirementsConfig(min_phase_margin=30.0, min_delay_margin=0.1)
+MARGINS = wfjax.RequirementsConfig(min_phase_margin=30.0, min_delay_margin=0.1)  # the defaults
+NONE = wfjax.RequirementsConfig.none()
 VARIANTS = {
-    "nominal": {},
+    "nominal": {"requirements": NONE},
     "margins": {"requirements": MARGINS},
-    "robust": {"robust": wfjax.RobustConfig(preset="robot")},
+    "robust": {"robust": wfjax.RobustConfig(preset="robot"), "requirements": NONE},
     "robust + margins": {"robust": wfjax.RobustConfig(preset="robot"), "requirements": MARGINS},
 }
 HELD_OUT_SEED = 20261217
@@ -46,7 +47,9 @@ HELD_OUT_SEED = 20261217
 
 def per_robot(gains: np.ndarray, robots: int) -> np.ndarray:
     """(R, N) nominal-objective fitness of (N, 3) gains on ``robots`` held-out robots."""
-    held = wfjax.TuneConfig(robust=wfjax.RobustConfig(preset="robot", samples=robots, seed=HELD_OUT_SEED))
+    held = wfjax.TuneConfig(
+        robust=wfjax.RobustConfig(preset="robot", samples=robots, seed=HELD_OUT_SEED), requirements=NONE
+    )
     with objective.precision_scope(held):
         obj, (stacked, keys) = objective.from_config(held, batch=len(gains))
         run = jax.jit(
@@ -58,7 +61,7 @@ def per_robot(gains: np.ndarray, robots: int) -> np.ndarray:
 
 
 def with_latency(gains: np.ndarray, periods: int) -> np.ndarray:
-    cfg = wfjax.TuneConfig(controller=wfjax.ControllerConfig(latency=periods * 0.05))
+    cfg = wfjax.TuneConfig(controller=wfjax.ControllerConfig(latency=periods * 0.05), requirements=NONE)
     return wfjax.evaluate(gains, cfg)
 
 
@@ -69,7 +72,7 @@ def phase_median(gains: np.ndarray) -> np.ndarray:
     """(N,) median over ``PHASES`` shifted starts of the nominal robot's fitness."""
     from wfjax.validate import shifted_config
 
-    cfg = wfjax.TuneConfig()
+    cfg = wfjax.TuneConfig(requirements=NONE)
     tick = cfg.robot.speed * cfg.simulation.dt  # cm travelled per control period
     shifted = [wfjax.evaluate(gains, shifted_config(cfg, k / PHASES * tick)) for k in range(PHASES)]
     return np.median(np.array(shifted), axis=0)
@@ -83,7 +86,7 @@ def run(seeds: int, robots: int, mujoco: bool = False) -> list[dict]:
         results = wfjax.tune_seeds(cfg, list(range(seeds)))
         seconds = time.perf_counter() - start
         gains = np.array([r.gains for r in results])
-        nominal = wfjax.evaluate(gains, wfjax.TuneConfig())
+        nominal = wfjax.evaluate(gains, wfjax.TuneConfig(requirements=NONE))  # the robot's, unpenalised
         absolute = per_robot(gains, robots)
         held = absolute / nominal
         latency = [with_latency(gains, k) / nominal for k in (1, 2)]

@@ -17,9 +17,11 @@ import numpy as np  # noqa: E402
 
 from wfjax import objective  # noqa: E402
 
+UNCONSTRAINED = wfjax.RequirementsConfig.none()
+
 
 def run() -> dict:
-    cfg = wfjax.TuneConfig(generations=12, chunk=6)
+    cfg = wfjax.TuneConfig(generations=12, chunk=6, requirements=UNCONSTRAINED)
     # 203 candidates: padded, and past the ~64 per device where XLA's YNNPACK fusion (off under
     # wfjax's flags) would take over the ray-wall reduction
     gains = np.random.default_rng(0).uniform(0, 1, (203, 3)).astype(np.float32)
@@ -36,7 +38,9 @@ def run() -> dict:
     # and the best and mean per generation); test_optimizers runs 30 colonies of each against
     # the run alone
     for name in ("aca", "mmas", "ga", "acor"):
-        short = wfjax.TuneConfig(optimizer=name, population=8, generations=6, chunk=6)
+        short = wfjax.TuneConfig(
+            optimizer=name, population=8, generations=6, chunk=6, requirements=UNCONSTRAINED
+        )
         short = dataclasses.replace(short, simulation=dataclasses.replace(short.simulation, steps=200))
         out[f"{name}_30_colonies"] = [
             {
@@ -49,6 +53,15 @@ def run() -> dict:
     # robust: every candidate on 3 scenarios (jittered starts), split on two devices
     robust = dataclasses.replace(cfg, robust=wfjax.RobustConfig(samples=3, start_jitter=(3.0, 3.0, 0.05)))
     out["robust"] = np.asarray(wfjax.evaluate(gains[:40], robust)).tolist()
+    # the default [requirements]: the penalty of an infeasible candidate is computed on the
+    # whole batch after the gather and may differ in its last bit with the device count; the
+    # gains and every feasible fitness may not
+    short = wfjax.TuneConfig(population=8, generations=6, chunk=6)
+    short = dataclasses.replace(short, simulation=dataclasses.replace(short.simulation, steps=200))
+    out["required"] = [
+        {"gains": list(r.gains), "best": r.history.best_fitness.tolist()}
+        for r in wfjax.tune_seeds(short, range(30))
+    ]
     target = jnp.array([0.2, 0.4, 0.6])
     r = wfjax.minimize(lambda g: jnp.sum((g - target) ** 2, axis=1), cfg)
     out["minimize"] = {"gains": list(r.gains), "fitness": r.fitness}

@@ -254,7 +254,7 @@ def test_run_time_estimate_by_hand():
 
     from wfjax import devices, driver
 
-    cfg = wfjax.TuneConfig(generations=10)
+    cfg = wfjax.TuneConfig(generations=10, requirements=wfjax.RequirementsConfig.none())
     pairs = len(cfg.sensor.angles) * len(cfg.geometry.walls)  # 7 rays x 6 walls
     per_step = (driver.STEP_NS + driver.PAIR_NS * pairs) * 1e-9
     spread = devices.batch_devices(50)

@@ -26,6 +26,13 @@ def test_identical_results_on_one_and_two_devices():
     assert (one.pop("ynn_fusion_off"), two.pop("ynn_fusion_off")) == (True, True)  # set by import
     # a batch below devices.CROSSOVER runs on one device; a larger one is split over all
     assert (one.pop("placement"), two.pop("placement")) == ([1, 1], [1, 2])
+    required = one.pop("required"), two.pop("required")
+    assert [r["gains"] for r in required[0]] == [r["gains"] for r in required[1]]
+    worst = 19200.0  # the default course's worst fitness (sim.worst_fitness): penalties lie above
+    a, b = (np.array([r["best"] for r in runs]) for runs in required)  # (colonies, generations)
+    assert (a <= worst).any() and (a > worst).any()  # both kinds are compared
+    np.testing.assert_array_equal(a[a <= worst], b[a <= worst])
+    np.testing.assert_allclose(a, b, rtol=1e-6)
     assert one == two  # evaluate, 30 colonies of 4 optimisers (gains, best and mean), robust, minimize
 
 

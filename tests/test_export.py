@@ -22,6 +22,9 @@ import robot_from_export  # noqa: E402
 from conftest import GOOD_GAINS  # noqa: E402
 from test_maps import L_ROOM, draw, write_map  # noqa: E402
 
+# the robot alone, without the default [requirements]' penalty (tests/test_requirements.py tests it)
+UNCONSTRAINED = wfjax.RequirementsConfig.none()
+
 
 @pytest.fixture(scope="module")
 def tuned(tmp_path_factory):
@@ -120,11 +123,13 @@ def result_of(gains, cfg) -> wfjax.TuneResult:
 # Latency, an offset sensor and wheels of unequal radii (the export's plant carries them), in
 # float64: this course's corners turn float32's rounding into a 0.6-1.4e-3 change of its
 # fitness (float64 and the independent robot agree to 1e-4).
+NOMINAL = wfjax.TuneConfig(requirements=UNCONSTRAINED)  # GOOD_GAINS' fitness is the robot's, unpenalised
 LATE_OFFSET = wfjax.TuneConfig(
     controller=wfjax.ControllerConfig(latency=0.05),
     sensor=wfjax.SensorConfig(origin=(3.0, -4.0)),
     robot=wfjax.RobotConfig(wheel_radius_mismatch=0.01),
     simulation=wfjax.SimulationConfig(precision="float64"),
+    requirements=UNCONSTRAINED,
 )
 
 
@@ -137,7 +142,7 @@ def test_the_exported_file_alone_drives_the_course_to_wfjax_fitness(tuned, case,
     if case == "map":
         result = tuned[1]
     else:
-        result = result_of(GOOD_GAINS, wfjax.TuneConfig() if case == "default" else LATE_OFFSET)
+        result = result_of(GOOD_GAINS, NOMINAL if case == "default" else LATE_OFFSET)
     assert not result.summary["crashed"]
     exported = json.loads(export.controller_json(result, units))
     scale = 1e4 if units == "m" else 1.0  # the file's error in m: its mse in m^2

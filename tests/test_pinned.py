@@ -13,6 +13,7 @@ import wfjax
 EULER = wfjax.TuneConfig(
     robot=wfjax.RobotConfig(motor_tau=0.0),
     simulation=wfjax.SimulationConfig(integrator="euler", effort_weight=0.0),
+    requirements=wfjax.RequirementsConfig.none(),  # the paper's unconstrained problem
 )
 PINNED = {
     "aca": ((0.920769989490509, 0.08600999414920807, 0.6758900284767151), 2.1745498180389404),

@@ -32,7 +32,7 @@ def test_feasible_gains_keep_their_fitness_and_infeasible_ones_rank_below_every_
     cfg = wfjax.TuneConfig(requirements=wfjax.RequirementsConfig(min_phase_margin=25.0, min_delay_margin=0.1))
     gains = np.array([DAMPED, TUNED, (np.nan, 0.1, 0.1)])
     got = wfjax.evaluate(gains, cfg)
-    nominal = wfjax.evaluate(gains, wfjax.TuneConfig())
+    nominal = wfjax.evaluate(gains, wfjax.TuneConfig(requirements=wfjax.RequirementsConfig.none()))
     assert got[0] == nominal[0]  # meets both: untouched, to the bit
     m = margins.margins_numpy(gains[1:2], margins.loop_model(cfg))
     miss = (25.0 - m.phase_margin[0]) / 25.0 + (0.1 - m.delay_margin[0]) / 0.1  # hand-worked shortfalls
@@ -46,7 +46,8 @@ def test_the_robust_aggregate_is_penalised_too():
     robust = wfjax.RobustConfig(samples=2, speed_jitter=0.1)
     req = wfjax.RequirementsConfig(min_phase_margin=25.0)
     got = wfjax.evaluate(np.array([DAMPED, TUNED]), wfjax.TuneConfig(robust=robust, requirements=req))
-    free = wfjax.evaluate(np.array([DAMPED, TUNED]), wfjax.TuneConfig(robust=robust))
+    off = wfjax.RequirementsConfig.none()
+    free = wfjax.evaluate(np.array([DAMPED, TUNED]), wfjax.TuneConfig(robust=robust, requirements=off))
     assert got[0] == free[0] and got[1] > WORST
 
 
@@ -70,10 +71,20 @@ def json_roundtrip(result):
     return json.loads(json.dumps(result.to_dict()))
 
 
-def test_requirements_off_is_the_nominal_objective():
-    assert not wfjax.TuneConfig().requirements.active
-    cfg = dataclasses.replace(wfjax.TuneConfig(), requirements=wfjax.RequirementsConfig())
-    assert wfjax.evaluate(TUNED, cfg)[0] == wfjax.evaluate(TUNED, wfjax.TuneConfig())[0]
+def test_requirements_are_on_by_default_and_off_is_the_nominal_objective():
+    assert wfjax.TuneConfig().requirements == wfjax.RequirementsConfig(30.0, 0.0, 0.1)
+    off = dataclasses.replace(wfjax.TuneConfig(), requirements=wfjax.RequirementsConfig.none())
+    assert not off.requirements.active
+    assert wfjax.evaluate(TUNED, off)[0] < WORST < wfjax.evaluate(TUNED, wfjax.TuneConfig())[0]  # misses them
+    assert wfjax.evaluate(DAMPED, wfjax.TuneConfig())[0] == wfjax.evaluate(DAMPED, off)[0]
+
+
+def test_the_default_tune_meets_the_default_requirements():
+    # the defaults' promise (docs/deploying.md): 30 deg and 100 ms at a small price
+    result = wfjax.tune(wfjax.TuneConfig(generations=100))
+    d = result.diagnostics
+    assert d["phase_margin"] >= 30.0 and d["delay_margin"] >= 100.0 and d["requirements_met"]
+    assert result.fitness == result.summary["nominal_fitness"] < 8.5
 
 
 def test_a_result_that_misses_its_requirements_says_which():

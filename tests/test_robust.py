@@ -9,6 +9,9 @@ import pytest
 import wfjax
 from wfjax import robust as _robust
 
+# the robot alone, without the default [requirements]' penalty (tests/test_requirements.py tests it)
+UNCONSTRAINED = wfjax.RequirementsConfig.none()
+
 ROBUST = wfjax.RobustConfig(
     samples=6, courses=("l_room", "rectangle", "corridor"), start_jitter=(5.0, 5.0, 0.2), speed_jitter=0.2
 )
@@ -29,7 +32,9 @@ def test_aggregate_by_hand():
 def test_robust_fitness_equals_each_scenario_scored_alone(how):
     # One call over 6 padded, stacked scenarios equals scoring each scenario's own config.
     cfg = wfjax.TuneConfig(
-        robust=dataclasses.replace(ROBUST, aggregate=how, cvar_alpha=0.34), simulation=SIM64
+        robust=dataclasses.replace(ROBUST, aggregate=how, cvar_alpha=0.34),
+        simulation=SIM64,
+        requirements=UNCONSTRAINED,
     )
     per = np.array([wfjax.evaluate(CALM, s) for s in _robust.scenarios(cfg)])
     want = {"mean": per.mean(0), "worst": per.max(0), "cvar": np.sort(per, 0)[::-1][:3].mean(0)}[how]
@@ -40,7 +45,7 @@ def test_robust_float32_scenario_is_bit_identical_to_scoring_it_alone():
     # Scenarios are scored one after another with the nominal program, so in float32 too the
     # worst scenario is exactly a nominal evaluate of that scenario's config (vmapped over
     # scenarios, the lanes rounded differently and chattering gains moved by up to 8%).
-    cfg = wfjax.TuneConfig(robust=dataclasses.replace(ROBUST, aggregate="worst"))
+    cfg = wfjax.TuneConfig(robust=dataclasses.replace(ROBUST, aggregate="worst"), requirements=UNCONSTRAINED)
     gains = np.random.default_rng(1).uniform(0, 1, (40, 3)).astype(np.float32)
     per = np.array([wfjax.evaluate(gains, s) for s in _robust.scenarios(cfg)])
     np.testing.assert_array_equal(wfjax.evaluate(gains, cfg), per.max(0))
@@ -130,7 +135,7 @@ def test_a_varied_robot_scores_as_each_scenario_alone():
     # (the preset's latency and wheel mismatch too: scenarios of 0 and 1 periods share the
     # longest buffer, each acting on its own slot)
     robust = wfjax.RobustConfig(preset="robot", samples=4, aggregate="worst", seed=2)
-    cfg = wfjax.TuneConfig(robust=robust, simulation=SIM64)
+    cfg = wfjax.TuneConfig(robust=robust, simulation=SIM64, requirements=UNCONSTRAINED)
     scenarios = _robust.scenarios(cfg)
     assert len({s.controller.latency for s in scenarios}) == 2
     assert len({s.robot.wheel_radius_mismatch for s in scenarios}) == 4

@@ -14,7 +14,10 @@ import wfjax
 from wfjax import objective
 from wfjax.sim.rollout import LANES, SEQUENTIAL_BYTES, block_size
 
-DEFAULT = wfjax.TuneConfig()
+# the robot alone, without the default [requirements]' penalty (tests/test_requirements.py tests it)
+UNCONSTRAINED = wfjax.RequirementsConfig.none()
+
+DEFAULT = wfjax.TuneConfig(requirements=UNCONSTRAINED)
 # In the middle of the 200 x 150 cm room with a 50 cm sensor: every ray misses.
 LOST = dataclasses.replace(
     DEFAULT,

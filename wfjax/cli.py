@@ -427,6 +427,11 @@ def cmd_reproduce(args) -> int:
             f"generations={cfg.generations} in {args.config} is not used: reproduce runs --generations "
             f"({args.generations}); pass --generations {cfg.generations}"
         )
+    if cfg.requirements != type(cfg.requirements)():
+        raise UsageError(
+            f"[requirements] in {args.config} is not used: reproduce runs the paper's problem, without "
+            "stability requirements (remove it, or use 'wfjax tune' or 'wfjax compare')"
+        )
     command = "wfjax reproduce" + "".join(
         f" --{k} {getattr(args, k)}" for k in ("seeds", "generations") if getattr(args, k) != _DEFAULTS[k]
     )

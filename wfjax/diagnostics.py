@@ -176,15 +176,11 @@ FLAT_TOLERANCE = 1e-6  # relative: candidates this close score "the same"
 
 
 def flat_landscape(history, draws: np.ndarray, fitness: float, summary: dict, cfg) -> str | None:
-    """Why the run could not tell gains apart, or None if it could: every generation's best
-    equals its mean (all its candidates scored alike) and the result's perturbed draws score
-    as it does. The reason names the fields to change where it can."""
-    scale = max(abs(float(fitness)), 1e-30)
-    spread = np.abs(np.asarray(history.generation_best) - np.asarray(history.mean_fitness))
-    if spread.max(initial=0.0) > FLAT_TOLERANCE * scale:
-        return None
-    if np.abs(np.asarray(draws) - fitness).max(initial=0.0) > FLAT_TOLERANCE * scale:
-        return None
+    """Why the run could not tell gains apart, or None if it could: a run too short for the
+    gains to act (whatever the scores: the stability requirements' penalty still tells gains
+    apart, the robot does not), or every generation's best equal to its mean (all its
+    candidates scored alike) with the result's perturbed draws scoring as it does. The reason
+    names the fields to change where it can."""
     m, r = cfg.simulation, cfg.robot
     driven = r.speed * m.steps * m.dt
     if m.steps <= 2:
@@ -194,14 +190,22 @@ def flat_landscape(history, draws: np.ndarray, fitness: float, summary: dict, cf
             f"the robot drives {driven:.3g} cm in the whole run (robot.speed x simulation.steps x "
             "simulation.dt): too little for the gains to act"
         )
-    elif summary.get("crashed") and summary.get("crash_step", m.steps) <= 2:
-        cause = (
-            f"every candidate hits a wall at step {summary['crash_step']} (simulation.dt = {m.dt:g} s "
-            f"moves the robot {r.speed * m.dt:.3g} cm per tick)"
-        )
     else:
-        cause = "nothing in the run depends on the gains"
-    return f"every candidate scored {float(fitness):.6g}: the landscape is flat, nothing was tuned ({cause})"
+        scale = max(abs(float(fitness)), 1e-30)
+        spread = np.abs(np.asarray(history.generation_best) - np.asarray(history.mean_fitness))
+        if spread.max(initial=0.0) > FLAT_TOLERANCE * scale:
+            return None
+        if np.abs(np.asarray(draws) - fitness).max(initial=0.0) > FLAT_TOLERANCE * scale:
+            return None
+        if summary.get("crashed") and summary.get("crash_step", m.steps) <= 2:
+            cause = (
+                f"every candidate hits a wall at step {summary['crash_step']} (simulation.dt = {m.dt:g} s "
+                f"moves the robot {r.speed * m.dt:.3g} cm per tick)"
+            )
+        else:
+            cause = "nothing in the run depends on the gains"
+    score = summary.get("nominal_fitness", fitness)  # the robot's, without the requirements' penalty
+    return f"every candidate scored {float(score):.6g}: the landscape is flat, nothing was tuned ({cause})"
 
 
 def diagnose(gains, fitness: float, draws: np.ndarray, run, cfg, margins_of_one=None) -> dict:

@@ -241,9 +241,9 @@ def check_memory(executable, colonies: int) -> None:
 # candidates 20% high (0.7 ms, the ask and tell alone, made the default run's estimate 0.41 s
 # for a 1.11-1.21 s run).
 STEP_NS, PAIR_NS, GENERATION_S = 6.5, 0.65, 2.5e-3
-# [requirements]: each candidate's margins (a 256-point grid with bisection) per generation, s,
-# measured the same way (default ACA: 6.2 ms per generation of 50 against 3.7 ms without)
-MARGINS_S = 50e-6
+# [requirements]: each candidate's margins per generation, s, measured the same way (default
+# ACA: 5.4 ms per generation of 50 against 4.7 ms without, medians of 5 interleaved runs)
+MARGINS_S = 15e-6
 
 
 def estimated_run_seconds(cfg, colonies: int = 1) -> float:

@@ -60,11 +60,22 @@ class RequirementsConfig:
     ``min_gain_margin`` (dB, both ways: the upper gain margin at least this and the lower one
     at most minus this), ``min_delay_margin`` (s), of the linearised straight-wall loop
     (this module). A candidate that misses any scores above every candidate that meets them
-    all (``penalized``): feasibility first, then fitness."""
+    all (``penalized``): feasibility first, then fitness.
 
-    min_phase_margin: float = 0.0
+    On by default at the usual floor of 30 deg and a delay margin of 100 ms (two control
+    periods at the default 50 ms): on the default course this costs the tuned fitness 3.7-4.8%
+    for every optimiser and makes the gains survive one period of latency
+    (benchmarks/requirements.py, benchmarks/transfer.py). ``RequirementsConfig.none()``
+    turns them off (the paper's reproduction does)."""
+
+    min_phase_margin: float = 30.0
     min_gain_margin: float = 0.0
-    min_delay_margin: float = 0.0
+    min_delay_margin: float = 0.1
+
+    @classmethod
+    def none(cls) -> RequirementsConfig:
+        """No requirements: the unconstrained problem (the paper's)."""
+        return cls(0.0, 0.0, 0.0)
 
     def __post_init__(self):
         from wfjax.checks import number

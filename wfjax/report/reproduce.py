@@ -16,6 +16,7 @@ import numpy as np
 
 from wfjax import api, files
 from wfjax.config import TuneConfig
+from wfjax.margins import RequirementsConfig
 from wfjax.report import stats
 from wfjax.report.metrics import corner_metrics, first_within
 from wfjax.results import TuneResult
@@ -101,7 +102,8 @@ def reproduce(
     stage_progress=None,
 ) -> dict:
     """Run the ACA and the GA on seeds 0..seeds-1 and measure each of the paper's claims, on
-    ``cfg``'s model and (unless ``cfg`` is it already) on the first round's Euler model.
+    ``cfg``'s model and (unless ``cfg`` is it already) on the first round's Euler model, without
+    stability requirements (the paper's unconstrained problem, whatever ``cfg`` says).
 
     Args:
         checkpoint: a folder where each finished stage (one optimiser on one model) is saved and
@@ -113,7 +115,9 @@ def reproduce(
         dict with per-seed rows, histories and a ``claims`` list (one dict per claim); under
         ``first_round`` the same rows and claims (timing excluded) on the first round's model.
     """
-    cfg = dataclasses.replace(TuneConfig() if cfg is None else cfg, generations=generations)
+    cfg = dataclasses.replace(  # the paper's problem: no stability requirements
+        TuneConfig() if cfg is None else cfg, generations=generations, requirements=RequirementsConfig.none()
+    )
     seed_list = list(range(seeds))
 
     def _report(name):
