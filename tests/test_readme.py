@@ -37,3 +37,14 @@ def test_toml_blocks_are_configs(body):
         study.study_from_dict(data)
     else:
         wfjax.TuneConfig.from_dict(data)
+
+
+def test_relative_links_in_the_readme_and_docs_resolve():
+    missing = [
+        (page.name, target)
+        for page in [*PAGES, ROOT / "CHANGELOG.md"]
+        for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", page.read_text())
+        if not target.startswith(("http://", "https://")) and not (page.parent / target).exists()
+    ]
+    assert not missing
+    assert len(re.findall(r"\]\(docs/", (ROOT / "README.md").read_text())) >= 8  # the check sees links
