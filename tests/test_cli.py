@@ -179,6 +179,10 @@ def test_compilation_cache_folder(monkeypatch, tmp_path):
     [
         ('optimizer = "mmas"\n', "optimizer='mmas' in .* is not used: reproduce compares the paper's ACA"),
         ("generations = 40\n", r"generations=40 in .* is not used: reproduce runs --generations \(300\)"),
+        (
+            "[requirements]\nmin_phase_margin = 45.0\n",
+            r"\[requirements\] in .* is not used: reproduce runs the paper's problem, without stability",
+        ),
     ],
 )
 def test_reproduce_rejects_config_fields_it_does_not_use(tmp_path, capsys, toml, message):
