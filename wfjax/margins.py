@@ -232,7 +232,7 @@ def _grid(model: LoopModel):
     grid = np.exp(np.linspace(low, math.log(math.pi / model.dt * (1 - 1e-6)), GRID))
     with np.errstate(all="ignore"):
         parts = basis(model, grid, np)
-    return grid, np.stack([f(part) for part in parts for f in (np.real, np.imag)])
+    return grid, np.stack(_table(parts, np))
 
 
 @functools.partial(jax.jit, static_argnames="latency")
@@ -243,9 +243,7 @@ def _jitted(gains, numbers, latency: int, grid, table) -> Margins:
 def _margins(gains, model: LoopModel, xp, grid, table) -> Margins:
     dtype = gains.dtype
     k = CROSSINGS
-    kp, ki, kd = gains[:, 0:1], gains[:, 1:2], gains[:, 2:3]
-    real = kp * table[0] + ki * table[2] + kd * table[4]
-    imag = kp * table[1] + ki * table[3] + kd * table[5]
+    real, imag = _response(gains, table)
     above = real * real + imag * imag > 1.0  # |L| > 1, without a complex abs per grid point
     positive = imag > 0
     lo, hi, cross = _crossings(
@@ -257,7 +255,7 @@ def _margins(gains, model: LoopModel, xp, grid, table) -> Margins:
     tiny = xp.finfo(dtype).tiny
 
     def level(x):  # log|L| on the gain crossings' half, sin(angle L) on the phase crossings'
-        real, imag = _response(gains, basis(model, xp.exp(x), xp))
+        real, imag = _response(gains, _table(basis(model, xp.exp(x), xp), xp))
         size = xp.maximum(real * real + imag * imag, tiny)
         return xp.where(gain_half, 0.5 * xp.log(size), imag / xp.sqrt(size))
 
@@ -279,7 +277,7 @@ def _margins(gains, model: LoopModel, xp, grid, table) -> Margins:
     for i in range(REFINEMENTS):  # unrolled: measured 10-25% faster than a fori_loop, same compile
         state = illinois(i, state)
     w = xp.exp(state[1])
-    real, imag = _response(gains, basis(model, w, xp))
+    real, imag = _response(gains, _table(basis(model, w, xp), xp))
     w_gain = w[:, :k]
 
     phase = xp.where(gain_cross, xp.degrees(xp.arctan2(-imag[:, :k], -real[:, :k])), xp.inf)  # 180 + angle L
@@ -304,12 +302,16 @@ def _margins(gains, model: LoopModel, xp, grid, table) -> Margins:
     )
 
 
-def _response(gains, parts):
-    """(real, imag) of L for (N, 3) gains from ``basis`` parts of shape (F,) or (N, F)."""
+def _table(parts, xp):
+    """``basis`` parts (P, I, D) as six real arrays: the real and imaginary part of each."""
+    return [f(part) for part in parts for f in (xp.real, xp.imag)]
+
+
+def _response(gains, table):
+    """(real, imag) of L for (N, 3) gains from a ``_table`` of shape (F,) or (N, F) parts."""
     kp, ki, kd = gains[:, 0:1], gains[:, 1:2], gains[:, 2:3]
-    proportional, integral, derivative = parts
-    real = kp * proportional.real + ki * integral.real + kd * derivative.real
-    imag = kp * proportional.imag + ki * integral.imag + kd * derivative.imag
+    real = kp * table[0] + ki * table[2] + kd * table[4]
+    imag = kp * table[1] + ki * table[3] + kd * table[5]
     return real, imag
 
 
