@@ -180,15 +180,6 @@ def basis(model: LoopModel, omega, xp=jnp):
     return proportional, proportional * (t * z / z_minus_1), proportional * (b * z_minus_1 / (t * (z - a)))
 
 
-def frequency_response(gains, model: LoopModel, omega, xp=jnp):
-    """L(e^{j omega T}) of (N, 3) gains (cm units) at (F,) or (N, F) frequencies rad/s: (N, F).
-    ``xp``: the array module (``jax.numpy``, or ``numpy`` on the host)."""
-    gains = xp.asarray(gains)
-    proportional, integral, derivative = basis(model, xp.asarray(omega, gains.dtype), xp)
-    kp, ki, kd = gains[:, 0:1], gains[:, 1:2], gains[:, 2:3]
-    return kp * proportional + ki * integral + kd * derivative
-
-
 def _crossings(mask, grid, xp):
     """The first ``CROSSINGS`` intervals of (N, 2, F - 1) ``mask`` (two kinds of crossing) as
     (N, 2 K) arrays (lo, hi, valid), the first kind's K then the second's. Found by K masked
