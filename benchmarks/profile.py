@@ -16,7 +16,7 @@ For each device count (each in its own process, since JAX fixes its devices at s
   code it contains (from the compiled HLO's source locations), so a function emitted into
   several kernels (recomputed in each) shows as such. The profiler adds a fixed cost to every
   kernel, so small kernels read high; the large shares are what matter. wfjax has XLA compile
-  each rollout loop as one function (``wfjax.devices.SMALL_LOOP_BYTES``), whose kernels the
+  each rollout loop as one function (``wfjax.xla.SMALL_LOOP_BYTES``), whose kernels the
   profiler cannot see: this part runs in a process of its own with XLA's default threshold,
   so it shows how the step's arithmetic is split, not how long the hoisted loop takes.
 

@@ -15,6 +15,14 @@ variants on the same robots. ``phase median`` is the nominal robot's fitness as 
 the configured start alone can sit in a dip of the tick phase. With ``--mujoco``, seed 0's
 result of each variant is also driven in MuJoCo (``wfjax.validate``; MuJoCo's median over
 the same starts / wfjax's). Prints a Markdown table (medians over seeds).
+
+Part of any held-out ratio belongs to the robots, not the gains: a faster robot or one with
+more lag cannot be held as close to the wall by any gains. ``best_known`` measures that part:
+per held-out robot (and for the nominal robot), the lowest fitness among ``ORACLE_SAMPLES``
+gain sets drawn uniformly in the search box, ``REFINE`` more drawn around each robot's best,
+and every variant's tuned gains. It is an upper bound of that robot's optimum, so the
+``regret`` columns (a result's held-out fitness over the best known for the same robot) are
+lower bounds: how far the result is from gains tuned for the robot it drives.
 """
 
 from __future__ import annotations
@@ -60,6 +68,27 @@ def per_robot(gains: np.ndarray, robots: int) -> np.ndarray:
         return np.asarray(run(np.asarray(gains, np.float32)))
 
 
+ORACLE_SAMPLES = 20000
+REFINE = 50  # gain sets per robot around its best sample, N(best, REFINE_STD^2) per gain
+REFINE_STD = 0.01
+
+
+def best_known(robots: int, tuned: np.ndarray) -> tuple[np.ndarray, float]:
+    """(R,) the lowest fitness found per held-out robot, and the nominal robot's (see the
+    module's doc): random gains in the box, a refinement around each robot's best, ``tuned``."""
+    rng = np.random.default_rng(HELD_OUT_SEED)
+    low, high = wfjax.TuneConfig().gain_bounds
+    pool = np.concatenate([rng.uniform(low, high, (ORACLE_SAMPLES, 3)), tuned])
+    held = per_robot(pool, robots)  # (R, pool)
+    nominal = wfjax.evaluate(pool, wfjax.TuneConfig(requirements=NONE))
+    best = np.concatenate([pool[held.argmin(axis=1)], pool[[nominal.argmin()]]])  # (R + 1, 3)
+    near = np.clip(best[:, None, :] + rng.normal(0.0, REFINE_STD, (len(best), REFINE, 3)), low, high)
+    near = near.reshape(-1, 3)
+    held = np.minimum(held.min(axis=1), per_robot(near, robots).min(axis=1))
+    nominal = min(nominal.min(), wfjax.evaluate(near, wfjax.TuneConfig(requirements=NONE)).min())
+    return held, float(nominal)
+
+
 def with_latency(gains: np.ndarray, periods: int) -> np.ndarray:
     cfg = wfjax.TuneConfig(controller=wfjax.ControllerConfig(latency=periods * 0.05), requirements=NONE)
     return wfjax.evaluate(gains, cfg)
@@ -78,8 +107,8 @@ def phase_median(gains: np.ndarray) -> np.ndarray:
     return np.median(np.array(shifted), axis=0)
 
 
-def run(seeds: int, robots: int, mujoco: bool = False) -> list[dict]:
-    rows = []
+def run(seeds: int, robots: int, mujoco: bool = False) -> tuple[list[dict], dict]:
+    rows, absolutes = [], []
     for name, fields in VARIANTS.items():
         cfg = dataclasses.replace(wfjax.TuneConfig(), **fields)
         start = time.perf_counter()
@@ -89,6 +118,7 @@ def run(seeds: int, robots: int, mujoco: bool = False) -> list[dict]:
         nominal = wfjax.evaluate(gains, wfjax.TuneConfig(requirements=NONE))  # the robot's, unpenalised
         absolute = per_robot(gains, robots)
         held = absolute / nominal
+        absolutes.append(absolute)
         latency = [with_latency(gains, k) / nominal for k in (1, 2)]
         if mujoco:
             from wfjax import validate
@@ -114,15 +144,31 @@ def run(seeds: int, robots: int, mujoco: bool = False) -> list[dict]:
             }
         )
         print(json.dumps(rows[-1]), flush=True)
-    return rows
+    tuned = np.concatenate([np.asarray(r["gains"]) for r in rows])
+    best, best_nominal = best_known(robots, tuned)
+    for row, absolute in zip(rows, absolutes, strict=True):
+        regret = absolute / best[:, None]  # (R, seeds)
+        row["regret_median"] = float(np.median(np.median(regret, axis=0)))
+        row["regret_p90"] = float(np.median(np.quantile(regret, 0.9, axis=0)))
+        row["regret_worst"] = float(np.median(regret.max(axis=0)))
+    robots_alone = best / best_nominal
+    oracle = {
+        "samples": ORACLE_SAMPLES + (robots + 1) * REFINE + len(tuned),
+        "best_nominal": best_nominal,
+        "best_over_nominal_median": float(np.median(robots_alone)),
+        "best_over_nominal_p90": float(np.quantile(robots_alone, 0.9)),
+        "best_over_nominal_worst": float(robots_alone.max()),
+    }
+    print(json.dumps(oracle), flush=True)
+    return rows, oracle
 
 
 def table(rows) -> str:
     lines = [
         "| tuned | nominal fitness (phase median) | held-out fitness: median / worst | held-out / "
         "nominal: median / p90 / worst | latency 1 / 2 periods (x nominal) | PM deg | DM ms "
-        "| MuJoCo / wfjax |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| MuJoCo / wfjax | held-out / best known for that robot: median / p90 / worst |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         mujoco = "" if r.get("mujoco_over_wfjax") is None else f"{r['mujoco_over_wfjax']:.3f}"
@@ -131,9 +177,18 @@ def table(rows) -> str:
             f"{r['held_out_fitness_median']:.2f} / "
             f"{r['held_out_fitness_worst']:.1f} | {r['held_out_median']:.3f} / "
             f"{r['held_out_p90']:.3f} / {r['held_out_worst']:.3f} | {r['latency_1']:.2f} / "
-            f"{r['latency_2']:.2f} | {r['phase_margin']:.1f} | {r['delay_margin_ms']:.0f} | {mujoco} |"
+            f"{r['latency_2']:.2f} | {r['phase_margin']:.1f} | {r['delay_margin_ms']:.0f} | {mujoco} | "
+            f"{r['regret_median']:.3f} / {r['regret_p90']:.3f} / {r['regret_worst']:.3f} |"
         )
     return "\n".join(lines)
+
+
+def oracle_line(oracle: dict) -> str:
+    return (
+        f"Best known per robot ({oracle['samples']} gain sets) over the nominal robot's best "
+        f"({oracle['best_nominal']:.3f}): median {oracle['best_over_nominal_median']:.3f}, "
+        f"p90 {oracle['best_over_nominal_p90']:.3f}, worst {oracle['best_over_nominal_worst']:.3f}"
+    )
 
 
 def main() -> None:
@@ -143,12 +198,13 @@ def main() -> None:
     parser.add_argument("--mujoco", action="store_true", help="also drive seed 0's results in MuJoCo")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
-    rows = run(args.seeds, args.robots, args.mujoco)
+    rows, oracle = run(args.seeds, args.robots, args.mujoco)
     print(table(rows))
+    print(oracle_line(oracle))
     if args.json:
         from machine import write_rows
 
-        write_rows(args.json, rows, seeds=args.seeds)
+        write_rows(args.json, rows, seeds=args.seeds, best_known=oracle)
 
 
 if __name__ == "__main__":

@@ -29,8 +29,26 @@ os.environ.setdefault(
 
 def pytest_configure(config):
     import wfjax
+    from wfjax import xla
 
+    # wfjax's XLA settings, as the command line and the API's entry points turn them on, before
+    # any test computes: tests that drive wfjax.sim directly see the same XLA. With WFJAX_XLA=off
+    # the suite runs plain JAX, and the tests marked ``xla`` (they pin what the settings do) skip.
+    xla.apply()
     wfjax.enable_compilation_cache(_CACHE)
+
+
+def pytest_collection_modifyitems(config, items):
+    import pytest
+
+    from wfjax import xla
+
+    if xla.active():
+        return
+    skip = pytest.mark.skip(reason="pins wfjax's XLA settings, which are off (WFJAX_XLA)")
+    for item in items:
+        if item.get_closest_marker("xla"):
+            item.add_marker(skip)
 
 
 # A gain set that follows the default L-shaped room for more than one lap, inner and

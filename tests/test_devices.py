@@ -1,8 +1,6 @@
 """Results do not depend on the device count; many colonies in one call equal single runs."""
 
 import dataclasses
-import subprocess
-import sys
 from pathlib import Path
 
 import chex
@@ -11,6 +9,7 @@ import pytest
 from children import run_json
 
 import wfjax
+from wfjax import xla
 
 HELPER = Path(__file__).with_name("device_run.py")
 
@@ -23,7 +22,8 @@ def run_with_devices(*counts: int) -> list[dict]:
 def test_identical_results_on_one_and_two_devices():
     one, two = run_with_devices(1, 2)
     assert (one.pop("devices"), two.pop("devices")) == (1, 2)
-    assert (one.pop("ynn_fusion_off"), two.pop("ynn_fusion_off")) == (True, True)  # set by import
+    # set by use_cpu_cores (wfjax.xla), unless the suite runs plain JAX (WFJAX_XLA=off)
+    assert (one.pop("ynn_fusion_off"), two.pop("ynn_fusion_off")) == (xla.active(), xla.active())
     # a batch below devices.CROSSOVER runs on one device; a larger one is split over all
     assert (one.pop("placement"), two.pop("placement")) == ([1, 1], [1, 2])
     required = one.pop("required"), two.pop("required")
@@ -84,6 +84,7 @@ def test_tune_many_rejects_configs_that_differ_elsewhere():
         wfjax.tune_many([])
 
 
+@pytest.mark.xla  # plain JAX (YNNPACK on) rounds a big batch otherwise: see wfjax.xla
 def test_a_colony_does_not_depend_on_how_many_share_the_call():
     # 24 colonies x 50 ants: 1200 candidates per call, far past the batch size at which XLA's
     # YNNPACK fusion would reorder reductions (wfjax turns it off); with it on, seeds 3 and 5
@@ -94,72 +95,3 @@ def test_a_colony_does_not_depend_on_how_many_share_the_call():
         alone = wfjax.tune(dataclasses.replace(cfg, seed=seed))
         assert alone.gains == together[seed].gains, seed
         chex.assert_trees_all_equal(alone.history, together[seed].history)
-
-
-def test_importing_wfjax_after_jax_started_warns_about_the_flags():
-    # (import wfjax alone loads nothing: the flags go in when its computing modules load)
-    code = "import jax.numpy as jnp; jnp.ones(1).block_until_ready(); import wfjax; wfjax.evaluate"
-    env = {k: v for k, v in __import__("os").environ.items() if k != "XLA_FLAGS"}
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
-    assert "JAX started before wfjax loaded" in proc.stderr
-    assert "use wfjax before using JAX" in proc.stderr
-
-
-def test_cpu_flags_join_the_users_xla_flags_without_overriding_them():
-    from wfjax.devices import SMALL_LOOP_BYTES, SMALL_LOOP_OPTION, WIDE_VECTORS, _with_cpu_flags
-
-    ours = f"--xla_backend_extra_options={SMALL_LOOP_OPTION}={SMALL_LOOP_BYTES}"
-    assert _with_cpu_flags("", wide=False).split() == ["--xla_cpu_experimental_ynn_fusion_type=", ours]
-    wide = _with_cpu_flags("", wide=True).split()
-    assert wide[:2] == ["--xla_cpu_experimental_ynn_fusion_type=", WIDE_VECTORS]
-    # a vector width the user chose wins
-    assert _with_cpu_flags("--xla_cpu_prefer_vector_width=256", wide=True).count("vector_width") == 1
-    # the user's own extra options keep theirs and gain ours; their own threshold wins
-    joined = _with_cpu_flags("--xla_backend_extra_options=a,b=2").split()
-    assert joined[0] == f"--xla_backend_extra_options=a,b=2,{SMALL_LOOP_OPTION}={SMALL_LOOP_BYTES}"
-    theirs = f"--xla_backend_extra_options={SMALL_LOOP_OPTION}=1024 --xla_cpu_experimental_ynn_fusion_type=x"
-    assert _with_cpu_flags(theirs, wide=False) == theirs
-    assert _with_cpu_flags(_with_cpu_flags("--foo=1")) == _with_cpu_flags("--foo=1")  # idempotent
-
-
-def test_wide_vectors_give_the_same_bits():
-    # devices.WIDE_VECTORS (512-bit vectors where the CPU has AVX-512) must not change a result:
-    # one batch of one block (the reduction form of the ray cast) and one in blocks (unrolled).
-    code = (
-        "import numpy as np, wfjax; g = np.random.default_rng(3).uniform(0, 1.2, (300, 3)); "
-        "c = wfjax.TuneConfig(); "
-        "print(*(np.asarray(wfjax.evaluate(b, c)).tobytes().hex() for b in (g[:40], g)))"
-    )
-    out = []
-    for width in (256, 512):
-        flags = f"--xla_cpu_prefer_vector_width={width}"
-        env = {**__import__("os").environ, "XLA_FLAGS": flags}
-        run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
-        assert run.returncode == 0, run.stderr
-        out.append(run.stdout.split())
-    assert out[0] == out[1] and len(out[0]) == 2
-
-
-def test_threefry_is_unrolled_on_the_cpu_with_the_same_bits():
-    # import wfjax lowers the hash as straight-line code (devices.unroll_threefry_on_cpu): no
-    # while loop for XLA to hoist, and the same numbers as JAX's rolled loop.
-    import jax
-    from jax._src.random import threefry2x32 as T
-
-    key = np.array([0x12345678, 0x9ABCDEF0], np.uint32)
-    count = np.arange(4096, dtype=np.uint32).reshape(2, 2048)
-    hashed = jax.jit(lambda k, c: T.threefry2x32_p.bind(k[0], k[1], c[0], c[1]))
-    rolled = jax.jit(lambda k, c: T._threefry2x32_lowering(k[0], k[1], c[0], c[1], use_rolled_loops=True))
-    assert " while(" not in hashed.lower(key, count).compile().as_text()
-    chex.assert_trees_all_equal(tuple(hashed(key, count)), tuple(rolled(key, count)))
-
-
-def test_threefry_unrolling_does_nothing_where_jax_internals_are_missing(monkeypatch):
-    from jax._src.random import threefry2x32 as T
-
-    from wfjax.devices import unroll_threefry_on_cpu
-
-    monkeypatch.delattr(T, "_threefry2x32_lowering_rule")
-    assert unroll_threefry_on_cpu() is False
-    monkeypatch.undo()
-    assert unroll_threefry_on_cpu() is True

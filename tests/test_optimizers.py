@@ -64,7 +64,10 @@ def test_ask_shapes_and_bounds(name):
     assert np.all(np.asarray(gains) <= cfg.encoding.upper + 1e-6)
 
 
-@pytest.mark.parametrize("name", NAMES)
+# evosax's strategies reduce over the population in ways plain XLA (YNNPACK on) rounds by batch
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=pytest.mark.xla) if n == "evosax" else n for n in NAMES]
+)
 def test_seeds_vmapped_together_equal_each_seed_alone(name):
     cfg = config(name)
     together = wfjax.minimize_seeds(parabola, cfg, [0, 1, 2])

@@ -7,6 +7,8 @@ change that moves them changes what users get for the same config and seed and m
 
 import dataclasses
 
+import pytest
+
 import wfjax
 
 # The first round's model and objective: forward Euler, ideal wheels, the plain MSE.
@@ -35,11 +37,15 @@ def test_paper_default_run_is_pinned():
     assert result.fitness == fitness
 
 
-def test_short_runs_of_other_optimisers_are_pinned():
-    for name, (gains, fitness) in SHORT_PINNED.items():
-        cfg = dataclasses.replace(EULER, optimizer=name, generations=30, chunk=10)
-        if name == "acor":  # pinned with the first round's defaults (q = 1e-4 until this round)
-            cfg = dataclasses.replace(cfg, acor=wfjax.ACORConfig(q=1e-4, xi=0.85))
-        result = wfjax.tune(cfg)
-        assert result.gains == gains, name
-        assert result.fitness == fitness, name
+# ACOR's pin is of its archive reductions as XLA rounds them with YNNPACK off (wfjax.xla)
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=pytest.mark.xla) if n == "acor" else n for n in SHORT_PINNED]
+)
+def test_short_runs_of_other_optimisers_are_pinned(name):
+    gains, fitness = SHORT_PINNED[name]
+    cfg = dataclasses.replace(EULER, optimizer=name, generations=30, chunk=10)
+    if name == "acor":  # pinned with the first round's defaults (q = 1e-4 until this round)
+        cfg = dataclasses.replace(cfg, acor=wfjax.ACORConfig(q=1e-4, xi=0.85))
+    result = wfjax.tune(cfg)
+    assert result.gains == gains
+    assert result.fitness == fitness

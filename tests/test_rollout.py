@@ -11,7 +11,7 @@ import reference  # tests/reference.py
 from conftest import GOOD_GAINS
 
 import wfjax
-from wfjax import objective
+from wfjax import objective, xla
 from wfjax.sim.rollout import LANES, SEQUENTIAL_BYTES, block_size
 
 # the robot alone, without the default [requirements]' penalty (tests/test_requirements.py tests it)
@@ -193,12 +193,13 @@ def test_a_batch_in_blocks_gives_the_bits_of_small_batches(sim, noise, tau):
     chex.assert_shape(whole.fitness, (n,))
 
 
+@pytest.mark.xla  # the hoisting of each loop is xla.SMALL_LOOP_OPTION's
 def test_blocks_keep_the_ray_cast_in_a_conditional_and_each_loop_is_one_function():
     # Blocks unroll the ray cast in a conditional: XLA keeps a conditional's result in memory;
     # were it folded away, the unrolled cast would be recomputed in each of its consumers
     # (measured 3.5x slower). A noisy sensor needs the ranges of every ray, so it keeps the
     # reduction form, as a batch of one block does. Every rollout loop is hoisted
-    # into one compiled function (wfjax.devices.SMALL_LOOP_BYTES): were it not, each step
+    # into one compiled function (wfjax.xla.SMALL_LOOP_BYTES): were it not, each step
     # would pay some 30 kernel launches.
     params, static = wfjax.sim.sim_params(DEFAULT)
     noisy = wfjax.sim.sim_params(
@@ -286,10 +287,11 @@ def test_blocks_are_for_the_cpu_only(monkeypatch):
         ({"integrator": "euler", "substeps": 3, "objective": "itae", "noise_std": 1.0}, 9),
     ],
 )
+@pytest.mark.xla
 def test_final_summaries_compile_gives_the_bits_of_the_default_compile(sim, n):
     # A result's final summaries are compiled with XLA's older loop emitters
-    # (objective.one_shot_options: half the compile); they must not change a bit.
-    assert objective.one_shot_options(), "on CPU the final summaries use other compile options"
+    # (xla.one_shot_options: half the compile); they must not change a bit.
+    assert xla.one_shot_options(), "on CPU the final summaries use other compile options"
     sim = dict(sim)
     noise = sim.pop("noise_std", 0.0)
     cfg = dataclasses.replace(with_sim(**sim), sensor=dataclasses.replace(DEFAULT.sensor, noise_std=noise))

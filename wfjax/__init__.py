@@ -10,8 +10,8 @@ __version__ = "0.1.0"
 
 # The public names and the module each lives in. They load on first use (PEP 562), so that
 # ``import wfjax`` (and the command line's start, before it installs its signal handlers) does
-# not import JAX; the XLA flags are applied when wfjax.devices loads (see there), which every
-# module that computes imports.
+# not import JAX. Importing wfjax or any of its modules changes nothing in the process: wfjax's
+# XLA settings are turned on by ``wfjax.xla.apply``, which the entry points call.
 _EXPORTS = {
     "Trajectory": "wfjax.api",
     "evaluate": "wfjax.api",

@@ -1,13 +1,16 @@
 """The public entry points: score, simulate and differentiate gains, and tune them.
 
 Every call builds its Objective once (``wfjax.objective``), in the configured precision, and
-returns NumPy arrays at this edge only; the traceable core is ``wfjax.sim``.
+returns NumPy arrays at this edge only; the traceable core is ``wfjax.sim``. Each entry point
+turns wfjax's XLA settings on first (``wfjax.xla.apply``: once per process, and only before JAX
+has started).
 """
 
 from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
+import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -16,10 +19,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wfjax import diagnostics, driver, margins, native, objective, optimizers
+from wfjax import diagnostics, driver, margins, native, objective, optimizers, xla
 from wfjax.config import TuneConfig
 from wfjax.driver import Progress
 from wfjax.results import TuneResult, versions
+
+
+def _entry(fn):
+    """An entry point: ``xla.apply()`` before it runs."""
+
+    @functools.wraps(fn)
+    def entry(*args, **kwargs):
+        xla.apply()
+        return fn(*args, **kwargs)
+
+    return entry
 
 
 class Trajectory(NamedTuple):
@@ -69,6 +83,7 @@ def _score(cfg: TuneConfig, gains, key, compute, nominal: bool = False):
         return jax.device_get(compute(*built, batch))
 
 
+@_entry
 def summarize(gains, cfg: TuneConfig, key=None):
     """Per-candidate results of the nominal course's fitness path.
 
@@ -90,6 +105,7 @@ def summarize(gains, cfg: TuneConfig, key=None):
     return out
 
 
+@_entry
 def evaluate(gains, cfg: TuneConfig, key=None) -> np.ndarray:
     """Fitness of a batch of gains in one compiled, vmapped call.
 
@@ -108,6 +124,7 @@ def evaluate(gains, cfg: TuneConfig, key=None) -> np.ndarray:
     return out
 
 
+@_entry
 def value_and_gradient(gains, cfg: TuneConfig, key=None):
     """Fitness and its gradient for a batch of gains, of the same objective as ``evaluate``
     (the robust aggregate with ``[robust]``).
@@ -127,6 +144,7 @@ def value_and_gradient(gains, cfg: TuneConfig, key=None):
     return np.asarray(fitness), np.asarray(grad)
 
 
+@_entry
 def gradient(gains, cfg: TuneConfig, key=None) -> np.ndarray:
     """d fitness / d (Kp, Ki, Kd) at one gain set: (3,) -> (3,)."""
     arr = np.asarray(gains)
@@ -144,6 +162,7 @@ def lap_length(cfg: TuneConfig) -> float | None:
     return float(np.linalg.norm(walls[:, 1] - walls[:, 0], axis=-1).sum())
 
 
+@_entry
 def simulate(gains, cfg: TuneConfig | None = None, key=None) -> Trajectory:
     """Simulate one run of the nominal course with the trajectory path.
 
@@ -213,6 +232,7 @@ def _check_function(fn, n: int) -> None:
         )
 
 
+@_entry
 def minimize_seeds(
     fn: Callable, cfg: TuneConfig, seeds, progress: Progress | None = None
 ) -> list[TuneResult]:
@@ -241,6 +261,7 @@ def minimize_seeds(
     ]
 
 
+@_entry
 def minimize(fn: Callable, cfg: TuneConfig | None = None, progress: Progress | None = None) -> TuneResult:
     """Minimise any jax-traceable ``fn: (N, 3) -> (N,)`` with ``cfg.optimizer``.
 
@@ -256,6 +277,7 @@ def minimize(fn: Callable, cfg: TuneConfig | None = None, progress: Progress | N
     return minimize_seeds(fn, cfg, [cfg.seed], progress)[0]
 
 
+@_entry
 def tune_seeds(
     cfg: TuneConfig | None = None, seeds=(0,), progress: Progress | None = None
 ) -> list[TuneResult]:
@@ -326,6 +348,7 @@ def _stage_optimizers(cfg: TuneConfig) -> tuple:
     )
 
 
+@_entry
 def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
     """Tune one colony per configuration, all in one compiled program.
 
@@ -380,9 +403,10 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
 
 def _with_spin_gather(obj: objective.Objective, cfg: TuneConfig) -> objective.Objective:
     """``obj`` gathering its devices' fitness with the spinning gather (``wfjax.native``) where
-    it is split over several devices, built already, and ``cfg``'s optimiser does not use the
-    gradient (the gather has no derivative); else as it was (XLA's all-gather, the same bits)."""
-    spin = not _uses_gradient(cfg) and obj.devices != 1 and native.available(wait=False)
+    it is split over several devices, built already, wfjax's XLA settings are on (``xla.active``)
+    and ``cfg``'s optimiser does not use the gradient (the gather has no derivative); else as it
+    was (XLA's all-gather, the same bits)."""
+    spin = xla.active() and not _uses_gradient(cfg) and obj.devices != 1 and native.available(wait=False)
     return obj._replace(spin_gather=spin)
 
 
@@ -404,6 +428,7 @@ def _final_scores(gains, cfg):
     return summaries, fitness[:n], fitness[n:].reshape(n, -1)
 
 
+@_entry
 def tune(cfg: TuneConfig | None = None, progress: Progress | None = None) -> TuneResult:
     """Tune the PID gains on the simulator: ``minimize`` of the fitness that ``evaluate`` computes.
 

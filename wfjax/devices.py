@@ -17,115 +17,14 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from wfjax import xla
+
 AXIS = "candidates"
 
 
-# XLA's YNNPACK fusion takes over reductions once a device holds more than about 64
-# candidates: it made the (candidates, rays, walls) reduction 2-2.5x slower at 200-1000
-# candidates, and it made a colony's result depend on how many colonies share the call (its
-# reductions round differently by batch size). wfjax turns it off when it is imported.
-CPU_FLAGS = ("--xla_cpu_experimental_ynn_fusion_type=",)
-# LLVM prefers 256-bit vectors on AVX-512 CPUs (their 512-bit units may clock lower). With each
-# rollout loop compiled as one function (below), 512-bit vectors (16 float32 candidates) made
-# a generation at 1000 candidates 0.7-0.85x as long (ACA, GA and ACOR, fresh processes
-# alternating) and left 50 candidates as they were; the same bits (every pinned result
-# passes unchanged). Added only where the CPU has AVX-512 (``host_has_avx512``).
-WIDE_VECTORS = "--xla_cpu_prefer_vector_width=512"
-# XLA's CPU runtime runs a loop body as one kernel call per fused operation, about 25-30 ns
-# each: the rollout's step is some 30 of them, more than its arithmetic at 50 candidates. A
-# while loop that XLA's SmallWhileLoopHoistingPass takes is compiled as a single function
-# instead (its ``xla_cpu_small_call``), but only when the loop touches fewer bytes than this
-# backend option, 1 KiB by default. wfjax raises it so that every rollout loop is hoisted
-# whatever its batch, course and precision (a loop's result then never depends on which of
-# the two code paths compiled it); loops with ops the pass cannot take (sorts, collectives,
-# custom calls: the optimisers' generation loop) stay as they were.
-SMALL_LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold"
-SMALL_LOOP_BYTES = 1 << 30
-EXTRA_OPTIONS = "--xla_backend_extra_options"
-
-
-def host_has_avx512() -> bool:
-    """Whether this machine's CPU has AVX-512 (Linux's /proc/cpuinfo; False where unknown)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("flags"):
-                    return "avx512f" in line.split()
-    except OSError:
-        pass
-    return False
-
-
-def _with_cpu_flags(flags: str, wide: bool | None = None) -> str:
-    """``flags`` (an ``XLA_FLAGS`` value) with wfjax's CPU flags added where the user has not
-    set them; the small-loop option joins any backend extra options the user gave.
-    ``wide``: add ``WIDE_VECTORS`` (default: ``host_has_avx512()``)."""
-    wide = host_has_avx512() if wide is None else wide
-    for flag in CPU_FLAGS + ((WIDE_VECTORS,) if wide else ()):
-        if flag.split("=")[0] not in flags:
-            flags = f"{flags} {flag}".strip()
-    option = f"{SMALL_LOOP_OPTION}={SMALL_LOOP_BYTES}"
-    if SMALL_LOOP_OPTION in flags:
-        return flags
-    words = flags.split()
-    for i, word in enumerate(words):
-        if word.startswith(EXTRA_OPTIONS + "="):
-            words[i] = f"{word},{option}" if word != EXTRA_OPTIONS + "=" else word + option
-            return " ".join(words)
-    return f"{flags} {EXTRA_OPTIONS}={option}".strip()
-
-
-def use_cpu_flags() -> None:
-    """Add ``CPU_FLAGS`` and the small-loop option (``SMALL_LOOP_OPTION``) to the ``XLA_FLAGS``
-    environment variable (each unless the user set it already), which child processes
-    inherit. Loading this module calls it (see the end of the module).
-
-    Takes effect only before JAX initialises its backend (its first computation); warns if
-    that has happened already.
-    """
-    try:
-        from jax._src import xla_bridge
-
-        started = xla_bridge.backends_are_initialized()
-    except (ImportError, AttributeError):
-        started = False
-    flags = os.environ.get("XLA_FLAGS", "")
-    wanted = _with_cpu_flags(flags)
-    if started and wanted != flags:
-        warnings.warn(
-            "wfjax: JAX started before wfjax loaded, so XLA runs without wfjax's CPU flags "
-            f"{CPU_FLAGS + (WIDE_VECTORS, SMALL_LOOP_OPTION)}: rollouts are slower and a colony's result may "
-            "depend on how many colonies share the call; use wfjax before using JAX",
-            stacklevel=3,
-        )
-    os.environ["XLA_FLAGS"] = wanted
-
-
-def unroll_threefry_on_cpu() -> bool:
-    """Lower JAX's threefry hash on the CPU as it is lowered elsewhere: straight-line code,
-    not a ``fori_loop`` of its 5 rounds. The rolled loops are small enough for the hoisting
-    of ``SMALL_LOOP_BYTES``, and XLA compiles each hoisted hash slowly: the GA's generation
-    (17 such loops) took 9.6 s to compile against 3.6 s unrolled, the ACA's 2.7 against
-    1.7 s. The same hash, so the same random numbers bit for bit. Loading this module calls it;
-    it uses JAX internals (the lowering registry) and does nothing, returning False, where
-    they are missing.
-    """
-    try:
-        from jax._src.interpreters import mlir
-        from jax._src.random import threefry2x32
-    except ImportError:
-        return False
-    rule = getattr(threefry2x32, "_threefry2x32_lowering_rule", None)
-    primitive = getattr(threefry2x32, "threefry2x32_p", None)
-    if rule is None or primitive is None:
-        return False
-    mlir.register_lowering(primitive, rule, platform="cpu")
-    return True
-
-
 def use_cpu_cores(count: int | None = None, warn: bool = True) -> int:
-    """Expose ``count`` CPU cores (default: all) as JAX host devices (and make sure wfjax's XLA
-    CPU flags are set: ``use_cpu_flags``).
+    """Expose ``count`` CPU cores (default: all) as JAX host devices, and turn wfjax's XLA
+    settings on (``wfjax.xla.apply``).
 
     Must run before JAX executes anything; afterwards it changes nothing (and warns,
     unless ``warn=False``).
@@ -142,7 +41,7 @@ def request_cpu_cores(count: int | None = None, warn: bool = True) -> None:
     """``use_cpu_cores`` without starting JAX's backend: a later call (or
     ``jax.distributed.initialize``) can still change the setting."""
     count = count or os.cpu_count() or 1
-    use_cpu_flags()
+    xla.apply()
     try:
         jax.config.update("jax_num_cpu_devices", int(count))
     except RuntimeError:
@@ -250,10 +149,3 @@ def enable_compilation_cache(directory) -> None:
     jax.config.update("jax_compilation_cache_dir", str(directory))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-
-
-# Applied when this module loads, before any computation of wfjax's: wfjax.sim imports this
-# module first, and every module that computes imports wfjax.sim (``import wfjax`` alone
-# loads neither).
-use_cpu_flags()
-unroll_threefry_on_cpu()

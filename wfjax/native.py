@@ -12,7 +12,8 @@ It is compiled on first use with the machine's C++ compiler (``CXX``, else ``c++
 against jaxlib's FFI headers, about 3 s once (``tune`` compiles it beside the first run, which
 gathers with XLA meanwhile), and kept in ``~/.cache/wfjax/native`` (or
 ``WFJAX_NATIVE_CACHE``). Where it cannot be built (no compiler, another platform) or with
-``WFJAX_SPIN_GATHER=off``, ``available()`` is False and wfjax uses XLA's all-gather. Its barrier
+``WFJAX_SPIN_GATHER=off``, ``available()`` is False and wfjax uses XLA's all-gather; it does
+too while wfjax's XLA settings are off (``wfjax.xla``). Its barrier
 is one per process, so only the optimisers' generation chunks use it (``api.tune_many`` and
 ``api.minimize_seeds``), run one at a time (``running``), and not with gradients (the call has
 no derivative).

@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wfjax import devices, margins, robust, sim
+from wfjax import devices, margins, robust, sim, xla
 
 
 class Objective(NamedTuple):
@@ -262,24 +262,14 @@ def value_and_gradient(objective: Objective, gains, args):
     return objective.value_and_gradient(gains, args)
 
 
-def one_shot_options() -> dict:
-    """XLA compile options of ``compiled_summaries``, the program that scores a result's final
-    gains (and their perturbed draws) once: on CPU, XLA's older loop emitters
-    (``xla_cpu_use_fusion_emitters=False``), which compile it in about half the time (0.5
-    against 0.95 s for the final summaries of a tune) with the same bits as the default
-    compile (tested over batch sizes and models). The MLIR fusion emitters stay for the
-    optimisers' calls, which they run up to 1.4x faster at 1000 candidates. None elsewhere."""
-    return {"xla_cpu_use_fusion_emitters": False} if jax.default_backend() == "cpu" else {}
-
-
 @functools.cache
 def _one_shot(fn, static_argnames: tuple):
     # Built on first use: the backend (and so the options) is known only once JAX has started.
-    return jax.jit(fn, static_argnames=static_argnames, compiler_options=one_shot_options())
+    return jax.jit(fn, static_argnames=static_argnames, compiler_options=xla.one_shot_options())
 
 
 def compiled_summaries(gains, params, static, key) -> sim.Summary:
-    """Compiled ``summaries`` (with ``one_shot_options``)."""
+    """Compiled ``summaries`` (with ``wfjax.xla.one_shot_options``)."""
     return _one_shot(summaries, ("static",))(gains, params, static, key)
 
 
@@ -289,7 +279,7 @@ def trace(gains, params, static, key):
 
     The robot runs as a batch of ``sim.LANES`` copies, as the scoring calls run it: XLA's
     scalar code for one unbatched robot rounds differently in the last bit (in the compiled
-    loop of ``wfjax.devices.SMALL_LOOP_BYTES``, and with ``one_shot_options``), which a
+    loop of ``wfjax.xla.SMALL_LOOP_BYTES``, and with ``wfjax.xla.one_shot_options``), which a
     corner can turn into another path."""
     copies = jnp.broadcast_to(gains, (sim.LANES, *jnp.shape(gains)))
     summary, path = jax.vmap(lambda g: sim.rollout(g, params, static, key, record=True))(copies)

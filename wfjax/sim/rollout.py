@@ -275,7 +275,7 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
 # each ready kernel to a thread pool, which cost 3-4 us per step of the rollout's 15 kernels
 # (JAX 0.10.2; the threshold is fixed in XLA, not a flag). ``rollouts`` scores a larger batch
 # in blocks whose carried values fit it. Since wfjax has each rollout loop compiled as one
-# function (``wfjax.devices.SMALL_LOOP_BYTES``) the rule applies only where that hoisting does
+# function (``wfjax.xla.SMALL_LOOP_BYTES``) the rule applies only where that hoisting does
 # not happen; the blocks still bound each loop, and their unrolled ray cast is what makes large
 # batches faster (1.4x at 1000 candidates against the reduction form).
 SEQUENTIAL_BYTES = 512
@@ -285,7 +285,7 @@ UNROLLED_PAIRS = 64
 # Candidates per vector of the step's loops: every batch is padded to a whole number of them,
 # and the trajectory program runs its one robot as this many copies (``objective.trace``), so
 # that every candidate is computed by the same vector code: in the compiled loop of
-# ``wfjax.devices.SMALL_LOOP_BYTES`` a scalar remainder (or one robot alone) rounds otherwise,
+# ``wfjax.xla.SMALL_LOOP_BYTES`` a scalar remainder (or one robot alone) rounds otherwise,
 # and a corner turns that last bit into another path.
 LANES = 8
 
@@ -316,7 +316,7 @@ def rollouts(gains, p: SimParams, static: RolloutStatic, key=None) -> Summary:
     candidates (``sensor.nearest_hit_unrolled`` in a ``lax.cond``, whose result XLA keeps in
     memory instead of recomputing it in each consumer); so does a batch of one block with
     ``static.unrolled_cast`` (the optimisers' calls). XLA compiles each rollout loop as one
-    function (``wfjax.devices.SMALL_LOOP_BYTES``). Results are the same bit for bit whatever
+    function (``wfjax.xla.SMALL_LOOP_BYTES``). Results are the same bit for bit whatever
     the batch (tests/test_rollout.py); gradients too, but where two walls give a ray exactly
     the same range, which the two forms of the minimum share out differently.
     """

@@ -1,0 +1,140 @@
+"""wfjax's XLA settings (wfjax.xla): applied by one function, never by an import, only with the
+JAX releases they were measured on, and each giving the bits of plain JAX where it claims to."""
+
+import os
+import subprocess
+import sys
+
+import chex
+import numpy as np
+import pytest
+
+from wfjax import xla
+
+pytestmark = pytest.mark.xla
+
+# A child without the suite's settings: no XLA_FLAGS, no opt-out.
+CLEAN = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", xla.ENV_SWITCH)}
+
+
+def child(code: str, **env) -> subprocess.CompletedProcess:
+    proc = subprocess.run(
+        [sys.executable, "-W", "default", "-c", code], capture_output=True, text=True, env={**CLEAN, **env}
+    )
+    assert proc.returncode == 0, proc.stderr
+    return proc
+
+
+# What the process looks like: its XLA_FLAGS | whether the settings are on | whether threefry
+# compiles to JAX's rolled loop.
+ROLLED = "jax.jit(lambda k: jax.random.uniform(k, (64,))).lower(jax.random.key(0)).compile().as_text()"
+STATE = (
+    "import os, jax; from wfjax import xla; "
+    f"print(os.environ.get('XLA_FLAGS', ''), '|', xla.active(), '|', ' while(' in {ROLLED})"
+)
+# Two calls of an entry point.
+EVALUATE = (
+    "import numpy as np, wfjax; g = np.array([[0.3, 0.0, 0.3]]); c = wfjax.TuneConfig(); "
+    "wfjax.evaluate(g, c); wfjax.evaluate(g, c); "
+)
+
+
+def test_importing_every_module_changes_nothing_in_the_process():
+    modules = (
+        "wfjax, wfjax.api, wfjax.sim, wfjax.cli, wfjax.devices, wfjax.objective, wfjax.study, wfjax.export"
+    )
+    out = child(f"import {modules}; {STATE}").stdout.split("|")
+    assert out[0].strip() == "" and out[1].strip() == "False"
+    assert out[2].strip() == "True"  # JAX's own lowering: threefry's rolled loop
+
+
+def test_an_entry_point_turns_the_settings_on_before_jax_starts():
+    out = child(EVALUATE + STATE).stdout.split("|")
+    assert xla.YNN_OFF in out[0].split() and f"{xla.SMALL_LOOP_OPTION}={xla.SMALL_LOOP_BYTES}" in out[0]
+    assert out[1].strip() == "True" and out[2].strip() == "False"  # threefry unrolled
+
+
+@pytest.mark.parametrize("value", ["off", "0", "False"])
+def test_the_environment_switch_gives_plain_jax_silently(value):
+    proc = child("import wfjax; wfjax.use_cpu_cores(); " + EVALUATE + STATE, WFJAX_XLA=value)
+    out = proc.stdout.split("|")
+    assert out[0].strip() == "" and out[1].strip() == "False" and out[2].strip() == "True"
+    assert "wfjax" not in proc.stderr
+
+
+def test_an_untested_jax_release_gets_plain_jax_and_one_warning():
+    proc = child("import jax; jax.__version__ = '0.99.0'; " + EVALUATE + STATE)
+    out = proc.stdout.split("|")
+    assert out[0].strip() == "" and out[1].strip() == "False"
+    assert proc.stderr.count("JAX 0.99.0 is not a release wfjax's XLA settings were measured on") == 1
+    assert xla.tested("0.10.2") and not xla.tested("0.11.0") and not xla.tested("dev")
+
+
+def test_after_jax_started_the_settings_warn_once_and_stay_off():
+    proc = child("import jax.numpy as jnp; jnp.ones(1).block_until_ready(); " + EVALUATE + STATE)
+    assert proc.stdout.split("|")[1].strip() == "False"
+    assert proc.stderr.count("JAX started before wfjax could set its XLA flags") == 1
+    assert "WFJAX_XLA=off" in proc.stderr
+
+
+def test_flags_join_the_users_xla_flags_without_overriding_them():
+    ours = f"{xla.EXTRA_OPTIONS}={xla.SMALL_LOOP_OPTION}={xla.SMALL_LOOP_BYTES}"
+    assert xla.with_flags("", wide=False).split() == [xla.YNN_OFF, ours]
+    wide = xla.with_flags("", wide=True).split()
+    assert wide[:2] == [xla.YNN_OFF, xla.WIDE_VECTORS]
+    # a vector width the user chose wins
+    assert xla.with_flags("--xla_cpu_prefer_vector_width=256", wide=True).count("vector_width") == 1
+    # the user's own extra options keep theirs and gain ours; their own threshold wins
+    joined = xla.with_flags("--xla_backend_extra_options=a,b=2").split()
+    assert joined[0] == f"--xla_backend_extra_options=a,b=2,{xla.SMALL_LOOP_OPTION}={xla.SMALL_LOOP_BYTES}"
+    theirs = (
+        f"--xla_backend_extra_options={xla.SMALL_LOOP_OPTION}=1024 --xla_cpu_experimental_ynn_fusion_type=x"
+    )
+    assert xla.with_flags(theirs, wide=False) == theirs
+    assert xla.with_flags(xla.with_flags("--foo=1")) == xla.with_flags("--foo=1")  # idempotent
+
+
+def test_wide_vectors_give_the_same_bits():
+    # xla.WIDE_VECTORS (512-bit vectors where the CPU has AVX-512) must not change a result:
+    # one batch of one block (the reduction form of the ray cast) and one in blocks (unrolled).
+    code = (
+        "import numpy as np, wfjax; g = np.random.default_rng(3).uniform(0, 1.2, (300, 3)); "
+        "c = wfjax.TuneConfig(); "
+        "print(*(np.asarray(wfjax.evaluate(b, c)).tobytes().hex() for b in (g[:40], g)))"
+    )
+    out = [
+        child(code, XLA_FLAGS=f"--xla_cpu_prefer_vector_width={width}").stdout.split() for width in (256, 512)
+    ]
+    assert out[0] == out[1] and len(out[0]) == 2
+
+
+def test_threefry_is_unrolled_on_the_cpu_with_the_same_bits():
+    # xla.unroll_threefry lowers the hash as straight-line code: no while loop for XLA to
+    # hoist, and the same numbers as JAX's rolled loop.
+    import jax
+    from jax._src.random import threefry2x32 as T
+
+    assert xla.active()  # the suite's conftest applied the settings
+    key = np.array([0x12345678, 0x9ABCDEF0], np.uint32)
+    count = np.arange(4096, dtype=np.uint32).reshape(2, 2048)
+    hashed = jax.jit(lambda k, c: T.threefry2x32_p.bind(k[0], k[1], c[0], c[1]))
+    rolled = jax.jit(lambda k, c: T._threefry2x32_lowering(k[0], k[1], c[0], c[1], use_rolled_loops=True))
+    assert " while(" not in hashed.lower(key, count).compile().as_text()
+    chex.assert_trees_all_equal(tuple(hashed(key, count)), tuple(rolled(key, count)))
+
+
+def test_threefry_unrolling_does_nothing_where_jax_internals_are_missing(monkeypatch):
+    from jax._src.random import threefry2x32 as T
+
+    monkeypatch.delattr(T, "_threefry2x32_lowering_rule")
+    assert xla.unroll_threefry() is False
+    monkeypatch.undo()
+    assert xla.unroll_threefry() is True
+
+
+def test_backends_started_falls_back_to_not_started_without_jax_internals(monkeypatch):
+    from jax._src import xla_bridge
+
+    assert xla.backends_started() is True  # the suite has computed by now
+    monkeypatch.delattr(xla_bridge, "backends_are_initialized")
+    assert xla.backends_started() is False
