@@ -126,7 +126,7 @@ def strongest_peer(cfg, repeats):
     return out
 
 
-def paired_with_peer(cfg, rounds, per_chunk=50):
+def paired_with_peer(cfg, rounds, per_chunk=50, other=None):
     """The ACA against the SIMD peer (float32) at ``cfg.population`` candidates, interleaved:
     ``rounds`` rounds, each one chunk of ``per_chunk`` generations of a running ``tune`` (ms per
     generation), then the median of ``per_chunk`` peer calls right after it. On a machine whose
@@ -135,15 +135,20 @@ def paired_with_peer(cfg, rounds, per_chunk=50):
     which wfjax was faster. It leans against wfjax: numba's OpenMP threads spin on for about
     7 ms after the peer's last call (libgomp's GOMP_SPINCOUNT), into the next chunk; a pause to
     let them settle was worse (after 0.1 s of idle this machine ran the next chunk 1.4-1.6x
-    slower)."""
+    slower).
+
+    ``other``: a call of its own to time in place of the peer's (``(N, 3) gains -> None``;
+    ``evaluate_tax`` times ``wfjax.evaluate`` so)."""
     gains = np.random.default_rng(1).uniform(0, 1, (cfg.population, 3))
-    params = simd_peer.simd_params(cfg, np.float32)
-    simd_peer.simd_fitness(gains, params)
+    if other is None:
+        params = simd_peer.simd_params(cfg, np.float32)
+        other = lambda g: simd_peer.simd_fitness(g, params)  # noqa: E731
+    other(gains)
     marks, peer = [], []
 
     def after_chunk(*_):
         marks.append(time.perf_counter())
-        peer.append(median_ms(lambda: simd_peer.simd_fitness(gains, params), per_chunk, warmup=0))
+        peer.append(median_ms(lambda: other(gains), per_chunk, warmup=0))
         marks.append(time.perf_counter())
 
     wfjax.tune(dataclasses.replace(cfg, generations=per_chunk * (rounds + 1), chunk=per_chunk), after_chunk)
@@ -158,6 +163,14 @@ def paired_with_peer(cfg, rounds, per_chunk=50):
         "ratio_quartiles": [float(np.quantile(ratios, 0.25)), float(np.quantile(ratios, 0.75))],
         "share_of_rounds_wfjax_faster": float(np.mean(ratios < 1.0)),
     }
+
+
+def evaluate_tax(cfg, rounds, per_chunk=50):
+    """``wfjax.evaluate`` of ``cfg.population`` candidates (the public call: checks, placement,
+    dispatch, the copy back) against a generation of the ACA inside ``tune``, interleaved as
+    ``paired_with_peer``; its ``ratio_median`` is the generation over the call (below 1: the
+    call costs more than a generation's scoring, ask and tell included)."""
+    return paired_with_peer(cfg, rounds, per_chunk, other=lambda g: wfjax.evaluate(g, cfg))
 
 
 def synchronisation_us(repeats=5):
@@ -473,6 +486,8 @@ def main(argv=None):
     out["paired_with_peer_50"] = paired_with_peer(cfg, 10 if args.quick else 30)
     out["paired_with_peer_1000"] = paired_with_peer(big, 5 if args.quick else 15, per_chunk=10)
     out["synchronisation"] = synchronisation_us()
+    out["evaluate_tax_50"] = evaluate_tax(cfg, 10 if args.quick else 30)
+    out["evaluate_tax_1000"] = evaluate_tax(big, 5 if args.quick else 15, per_chunk=10)
 
     # 4b. The scalar peers, and a check that they all compute the same simulation.
     gains = np.random.default_rng(1).uniform(0, 1, (cfg.population, 3))
@@ -553,6 +568,14 @@ def markdown(o) -> str:
         f"XLA's collective {sy.get('xla_collective_us', float('nan')):.1f} us, wfjax's spinning "
         f"gather {sy.get('spin_gather_us', float('nan')):.1f} us ({sy['spin_gather']}), numba's fork and "
         f"join {sy['numba_fork_join_us']:.1f} us ({sy['numba_threading_layer']}).",
+        "`wfjax.evaluate` against a generation inside `tune`, interleaved: "
+        + "; ".join(
+            f"at {n}: evaluate {o[k]['peer_ms_median']:.3f} ms, ACA generation "
+            f"{o[k]['aca_ms_median']:.3f} ms "
+            f"(evaluate / generation {1 / o[k]['ratio_median']:.2f}x)"
+            for n, k in ((50, "evaluate_tax_50"), (1000, "evaluate_tax_1000"))
+        )
+        + ".",
         f"Compile: ACA {o['aca_compile_s']:.2f} s, GA {o['ga_compile_s']:.2f} s; "
         f"numba first call {o['numba_float64_first_call_s']:.2f} s. Default `wfjax.tune()` "
         f"(300 generations) {o['tune_default_wall_s']:.2f} s wall, compile included; "
