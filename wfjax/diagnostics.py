@@ -35,7 +35,11 @@ PERTURBATION_DRAWS = 32
 PERTURBATION_SIZE = 1e-3
 BOUND_TOLERANCE = 1e-3  # of the bound width
 CLAMP_WARNING = 0.01  # of the straight steps
-HEADING_WARNING_DEG = 5.0
+# Heading RMS on the straights (deg) above which a result is said to wobble. Measured over 20,000
+# random gain sets on the default problem: those scoring below 8.0 (228 sets, the good ones)
+# have 3.7 / 5.3 / 7.2 deg (5th / 50th / 95th percentile); those on the clamp on more than 1%
+# of the straight steps (13,503, the wobbling ones) have 10.9 / 16.9 / 95 deg.
+HEADING_WARNING_DEG = 10.0
 PERTURBATION_WARNING = 0.10
 PHASE_MARGIN_WARNING = 30.0  # deg, the usual floor (MATLAB's pidtune designs for 60)
 DELAY_PERIODS_WARNING = 2.0  # control periods
