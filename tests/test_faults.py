@@ -102,6 +102,27 @@ def test_a_signal_before_the_output_folder_is_one_line_and_no_folder(tmp_path, m
     assert signal.getsignal(number) is not cli._INTERRUPTS._handle  # the handlers are given back
 
 
+@pytest.mark.parametrize("signals", [("SIGINT",), ("SIGTERM",), ("SIGTERM", "SIGINT")])
+def test_a_signal_before_the_command_loads_is_held_for_it(tmp_path, signals):
+    # wfjax.__main__ (the script's entry) holds signals from its first line, while the
+    # command's own modules load; the command answers them as its own: one line, nothing
+    # written; a second one stops at once.
+    out = tmp_path / "o"
+    kills = "; ".join(f"os.kill(os.getpid(), signal.{name})" for name in signals)
+    code = (
+        f"import os, signal, sys; import wfjax.__main__ as entry; {kills}; "
+        f"sys.argv = ['wfjax', 'simulate', '--out', {str(out)!r}]; raise SystemExit(entry.main())"
+    )
+    env = {**os.environ, "WFJAX_COMPILATION_CACHE": "off"}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert proc.returncode == 128 + getattr(signal, signals[-1] if len(signals) > 1 else signals[0])
+    if len(signals) == 1:
+        assert proc.stderr.strip() == "wfjax: interrupted (the output folder holds what it held before)"
+    else:
+        assert proc.stderr.strip() == "wfjax: interrupted"
+    assert not out.exists()
+
+
 def test_a_signal_while_the_files_are_written_rolls_them_back(tmp_path, monkeypatch, capsys):
     from wfjax import cli, plotting
 

@@ -643,7 +643,10 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
     print(f"wfjax: warning: {kind}{text.removeprefix('wfjax: ')}", file=sys.stderr if file is None else file)
 
 
-def main(argv=None) -> int:
+def main(argv=None, held: list | None = None) -> int:
+    """Run the command line ``argv`` (default ``sys.argv[1:]``); returns the exit status.
+    ``held``: signal numbers that arrived before this call (``wfjax.__main__`` holds them from
+    its first line), answered as if they arrived now."""
     import logging
     import warnings
 
@@ -660,6 +663,8 @@ def main(argv=None) -> int:
     try:
         with _INTERRUPTS:  # from here on, a signal is one line and an untouched output folder
             _INTERRUPTS.committed = False
+            while held:  # those that came before: the first is pending, a second stops at once
+                _INTERRUPTS._handle(held.pop(0), None)
             from wfjax import devices
 
             devices.request_cpu_cores(warn=False)  # before JAX starts: every core becomes a device
