@@ -263,8 +263,8 @@ def test_tune_unrolls_the_cast_unless_its_optimiser_uses_the_gradient():
     robust = dataclasses.replace(DEFAULT, robust=dataclasses.replace(DEFAULT.robust, samples=2))
     assert objective.from_config(robust, unrolled_cast=True)[0].static.unrolled_cast
     # gradients at an exact tie of two walls differ between the two forms: not for adam
-    assert not wfjax.api._uses_gradient(DEFAULT)
-    assert wfjax.api._uses_gradient(dataclasses.replace(DEFAULT, optimizer="aca+adam"))
+    assert wfjax.plan.plan(DEFAULT).unrolled_cast
+    assert not wfjax.plan.plan(dataclasses.replace(DEFAULT, optimizer="aca+adam")).unrolled_cast
 
 
 def test_blocks_are_for_the_cpu_only(monkeypatch):

@@ -59,7 +59,9 @@ def test_the_unrolled_cast_gives_the_run_of_the_reduction(monkeypatch):
     # unrolled_cast), as they are not for a gradient optimiser: forced off, the same run must
     # give the same result, history included.
     got = wfjax.tune(SHORT)
-    monkeypatch.setattr(wfjax.api, "_uses_gradient", lambda cfg: True)
+    from wfjax import plan
+
+    monkeypatch.setattr(wfjax.api, "plan", lambda cfg: plan.plan(cfg)._replace(unrolled_cast=False))
     want = wfjax.tune(SHORT)
     assert (got.gains, got.fitness) == (want.gains, want.fitness)
     np.testing.assert_array_equal(got.history.best_fitness, want.history.best_fitness)

@@ -2,15 +2,15 @@
 
 Every call builds its Objective once (``wfjax.objective``), in the configured precision, and
 returns NumPy arrays at this edge only; the traceable core is ``wfjax.sim``. Each entry point
-turns wfjax's XLA settings on first (``wfjax.xla.apply``: once per process, and only before JAX
-has started).
+turns wfjax's XLA settings on first (``wfjax.xla.entry``: ``xla.apply``, once per process, and
+only before JAX has started); so do ``study.run_study``, ``validate.validate`` and
+``report.reproduce``.
 """
 
 from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
-import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -22,18 +22,8 @@ import numpy as np
 from wfjax import diagnostics, driver, margins, native, objective, optimizers, xla
 from wfjax.config import TuneConfig
 from wfjax.driver import Progress
+from wfjax.plan import Plan, plan
 from wfjax.results import TuneResult, versions
-
-
-def _entry(fn):
-    """An entry point: ``xla.apply()`` before it runs."""
-
-    @functools.wraps(fn)
-    def entry(*args, **kwargs):
-        xla.apply()
-        return fn(*args, **kwargs)
-
-    return entry
 
 
 class Trajectory(NamedTuple):
@@ -83,7 +73,7 @@ def _score(cfg: TuneConfig, gains, key, compute, nominal: bool = False):
         return jax.device_get(compute(*built, batch))
 
 
-@_entry
+@xla.entry
 def summarize(gains, cfg: TuneConfig, key=None):
     """Per-candidate results of the nominal course's fitness path.
 
@@ -105,7 +95,7 @@ def summarize(gains, cfg: TuneConfig, key=None):
     return out
 
 
-@_entry
+@xla.entry
 def evaluate(gains, cfg: TuneConfig, key=None) -> np.ndarray:
     """Fitness of a batch of gains in one compiled, vmapped call.
 
@@ -124,7 +114,7 @@ def evaluate(gains, cfg: TuneConfig, key=None) -> np.ndarray:
     return out
 
 
-@_entry
+@xla.entry
 def value_and_gradient(gains, cfg: TuneConfig, key=None):
     """Fitness and its gradient for a batch of gains, of the same objective as ``evaluate``
     (the robust aggregate with ``[robust]``).
@@ -144,7 +134,7 @@ def value_and_gradient(gains, cfg: TuneConfig, key=None):
     return np.asarray(fitness), np.asarray(grad)
 
 
-@_entry
+@xla.entry
 def gradient(gains, cfg: TuneConfig, key=None) -> np.ndarray:
     """d fitness / d (Kp, Ki, Kd) at one gain set: (3,) -> (3,)."""
     arr = np.asarray(gains)
@@ -162,7 +152,7 @@ def lap_length(cfg: TuneConfig) -> float | None:
     return float(np.linalg.norm(walls[:, 1] - walls[:, 0], axis=-1).sum())
 
 
-@_entry
+@xla.entry
 def simulate(gains, cfg: TuneConfig | None = None, key=None) -> Trajectory:
     """Simulate one run of the nominal course with the trajectory path.
 
@@ -232,7 +222,7 @@ def _check_function(fn, n: int) -> None:
         )
 
 
-@_entry
+@xla.entry
 def minimize_seeds(
     fn: Callable, cfg: TuneConfig, seeds, progress: Progress | None = None
 ) -> list[TuneResult]:
@@ -242,7 +232,8 @@ def minimize_seeds(
     _check_function(fn, cfg.population * len(seeds))
     obj, args = objective.from_function(fn, batch=len(seeds) * cfg.population)
     configs = [dataclasses.replace(cfg, seed=seed) for seed in seeds]
-    carry, histories, timing = driver.run(configs, _with_spin_gather(obj, cfg), args, progress)
+    run = plan(cfg)
+    carry, histories, timing = driver.run(configs, run, _with_spin_gather(obj, run), args, progress)
     best = np.asarray(carry.best_gains)
     # the best value fn returned during the run (the history's last entry): a second call of fn
     # could differ (noise, a batch-dependent fn) and contradict the history
@@ -261,7 +252,7 @@ def minimize_seeds(
     ]
 
 
-@_entry
+@xla.entry
 def minimize(fn: Callable, cfg: TuneConfig | None = None, progress: Progress | None = None) -> TuneResult:
     """Minimise any jax-traceable ``fn: (N, 3) -> (N,)`` with ``cfg.optimizer``.
 
@@ -277,7 +268,7 @@ def minimize(fn: Callable, cfg: TuneConfig | None = None, progress: Progress | N
     return minimize_seeds(fn, cfg, [cfg.seed], progress)[0]
 
 
-@_entry
+@xla.entry
 def tune_seeds(
     cfg: TuneConfig | None = None, seeds=(0,), progress: Progress | None = None
 ) -> list[TuneResult]:
@@ -297,9 +288,10 @@ def tune_seeds(
     return tune_many([dataclasses.replace(cfg, seed=seed) for seed in seeds], progress)
 
 
-def _check_many(configs) -> list[TuneConfig]:
+def _check_many(configs) -> tuple[list[TuneConfig], Plan]:
     """Configurations that can share one program: equal but for ``seed`` and the numbers in
-    the sections of their optimisers (the same structure: population, digits, sizes)."""
+    the sections of their optimisers (the same structure: population, digits, sizes); and
+    their ``Plan``."""
     configs = list(configs)
     if not configs:
         raise ValueError("configs=[] is invalid: must hold at least one TuneConfig")
@@ -308,6 +300,7 @@ def _check_many(configs) -> list[TuneConfig]:
         if not isinstance(c, TuneConfig):
             raise ValueError(f"configs[{k}]={c!r} is invalid: must be a TuneConfig")
     names = optimizers.stages(first.optimizer)
+    ours = plan(first)
     for k, c in enumerate(configs):
         _check_seeds([c.seed])
         for f in dataclasses.fields(TuneConfig):
@@ -316,39 +309,17 @@ def _check_many(configs) -> list[TuneConfig]:
                     f"configs[{k}].{f.name} differs from configs[0].{f.name}: colonies run together "
                     f"may differ only in seed and in the numbers of {' and '.join(names)}"
                 )
-        for index, name in enumerate(names):
-            ours, theirs = driver.stage_configs([c, first], name, first=index == 0)
-            if optimizers.make(ours) is not optimizers.make(theirs):
+        theirs = plan(c) if k else ours
+        for name, a, b in zip(names, ours.stages, theirs.stages, strict=True):
+            if a.generations != b.generations or a.optimizer.structure != b.optimizer.structure:
                 raise ValueError(
                     f"configs[{k}].{name} differs from configs[0].{name} in structure (a size or a "
                     "choice, not a number): such colonies need separate programs"
                 )
-    return configs
+    return configs, ours
 
 
-def program_key(cfg: TuneConfig) -> tuple:
-    """What decides a colony's compiled program: every field but ``seed`` and the numbers of
-    its optimiser's sections, plus that optimiser's structure. Colonies with equal keys can run
-    together in one ``tune_many`` call (``wfjax.study`` groups them by it)."""
-    names = optimizers.stages(cfg.optimizer)
-    rest = tuple(
-        (f.name, getattr(cfg, f.name))
-        for f in dataclasses.fields(TuneConfig)
-        if f.name not in ("seed", *names)
-    )
-    return rest + _stage_optimizers(cfg)
-
-
-def _stage_optimizers(cfg: TuneConfig) -> tuple:
-    """The Optimizer of each stage of ``cfg.optimizer``, as each stage sees its config."""
-    names = optimizers.stages(cfg.optimizer)
-    return tuple(
-        optimizers.make(driver.stage_configs([cfg], name, first=index == 0)[0])
-        for index, name in enumerate(names)
-    )
-
-
-@_entry
+@xla.entry
 def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
     """Tune one colony per configuration, all in one compiled program.
 
@@ -362,7 +333,7 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
         configs: TuneConfigs equal but for ``seed`` and their optimiser's numbers.
         progress: called after each chunk as ``progress(done, total, best, mean)``.
     """
-    configs = _check_many(configs)
+    configs, run = _check_many(configs)
     cfg = configs[0]
     shapes = np.zeros((len(configs), 3), np.float32)
     with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
@@ -370,14 +341,11 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
         # its result (or its exception) is collected below.
         warm_up = pool.submit(_final_scores, shapes, cfg)
         with objective.precision_scope(cfg):
-            # The unrolled ray cast (objective.nominal), but not with gradients: at an exact tie
-            # of two walls the two forms of the cast's minimum share its derivative out differently.
-            unrolled = not _uses_gradient(cfg)
             obj, args = objective.from_config(
-                cfg, batch=len(configs) * cfg.population, unrolled_cast=unrolled
+                cfg, batch=len(configs) * cfg.population, unrolled_cast=run.unrolled_cast
             )
-            obj = _with_spin_gather(obj, cfg)
-            carry, histories, timing = driver.run(configs, obj, args, progress)
+            obj = _with_spin_gather(obj, run)
+            carry, histories, timing = driver.run(configs, run, obj, args, progress)
         warm_up.result()
     best_gains = np.asarray(carry.best_gains)
     summaries, fitness, draws = _final_scores(best_gains, cfg)
@@ -401,18 +369,13 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
     return results
 
 
-def _with_spin_gather(obj: objective.Objective, cfg: TuneConfig) -> objective.Objective:
+def _with_spin_gather(obj: objective.Objective, run: Plan) -> objective.Objective:
     """``obj`` gathering its devices' fitness with the spinning gather (``wfjax.native``) where
     it is split over several devices, built already, wfjax's XLA settings are on (``xla.active``)
-    and ``cfg``'s optimiser does not use the gradient (the gather has no derivative); else as it
+    and the run's optimisers do not use the gradient (the gather has no derivative); else as it
     was (XLA's all-gather, the same bits)."""
-    spin = xla.active() and not _uses_gradient(cfg) and obj.devices != 1 and native.available(wait=False)
+    spin = xla.active() and not run.uses_gradient and obj.devices != 1 and native.available(wait=False)
     return obj._replace(spin_gather=spin)
-
-
-def _uses_gradient(cfg: TuneConfig) -> bool:
-    """Whether any stage of ``cfg.optimizer`` needs the fitness gradient."""
-    return any(stage.uses_gradient for stage in _stage_optimizers(cfg))
 
 
 def _final_scores(gains, cfg):
@@ -428,7 +391,7 @@ def _final_scores(gains, cfg):
     return summaries, fitness[:n], fitness[n:].reshape(n, -1)
 
 
-@_entry
+@xla.entry
 def tune(cfg: TuneConfig | None = None, progress: Progress | None = None) -> TuneResult:
     """Tune the PID gains on the simulator: ``minimize`` of the fitness that ``evaluate`` computes.
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
-import dataclasses
 import functools
 import os
 import time
@@ -289,31 +288,22 @@ def stacked_params(configs, name: str):
     return jax.tree_util.tree_map(lambda *leaves: jax.device_put(np.stack(leaves)), *parts)
 
 
-def stage_configs(configs, name: str, first: bool):
-    """The configurations as seen by one stage of a chain (``optimizer`` = the stage; a later
-    stage runs its own ``steps`` as ``generations``)."""
-    if first:
-        return [dataclasses.replace(c, optimizer=name) for c in configs]
-    steps = optimizers.base.entry(name).stage_steps
-    return [dataclasses.replace(c, optimizer=name, generations=steps(c)) for c in configs]
-
-
-def run(configs, objective, args, progress: Progress | None = None):
-    """Run one colony per configuration (equal but for seeds and optimiser numbers).
+def run(configs, plan, objective, args, progress: Progress | None = None):
+    """Run one colony per configuration (equal but for seeds and optimiser numbers), by their
+    ``wfjax.plan.Plan``.
 
     Returns:
         (final Carry (NumPy), [History per colony], Timing); the stages of a chain are
         concatenated in the histories and summed in the timing.
     """
-    names = optimizers.stages(configs[0].optimizer)
     carry = None
     histories = None
     compile_s = run_s = 0.0
     generations = 0
-    for index, name in enumerate(names):
-        stage = stage_configs(configs, name, first=index == 0)
-        optimizer = optimizers.make(stage[0])
-        opt_params = stacked_params(stage, name)
+    for planned in plan.stages:
+        stage = [planned.config(c) for c in configs]
+        optimizer = planned.optimizer
+        opt_params = stacked_params(stage, planned.name)
         if carry is None:
             seeds = np.asarray([c.seed for c in stage], np.uint32)
             carry, compile_s = _first_carry(stage[0], optimizer, seeds, opt_params, objective, args)

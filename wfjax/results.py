@@ -59,14 +59,6 @@ def _check_consistent(gains: np.ndarray, fitness: float, history: History, confi
         )
 
 
-def _history_length(config) -> int:
-    """Generations a run of ``config`` records: the first stage's, plus each later stage's steps."""
-    from wfjax import optimizers
-
-    names = optimizers.stages(config.optimizer)
-    return config.generations + sum(optimizers.base.entry(n).stage_steps(config) for n in names[1:])
-
-
 def _warn_versions(stored: dict) -> None:
     here = versions()
     differ = [
@@ -186,7 +178,9 @@ class TuneResult:
         config = TuneConfig.from_dict(data["config"])
         gains = _numbers("result.gains", data["gains"], (3,), allow_inf=False)
         fitness = _numbers("result.fitness", data["fitness"], (), allow_inf=False)
-        length = _history_length(config)
+        from wfjax.plan import stage_generations
+
+        length = sum(steps for _, steps in stage_generations(config))
         fields = History._fields
         if set(data["history"]) != set(fields):
             raise ValueError(f"result.history has keys {sorted(data['history'])}: must be {list(fields)}")

@@ -13,7 +13,7 @@ and seeds; every combination of axis values runs for every seed, one colony each
     "course.preset" = ["l_room", "corridor"]
 
 Colonies are numbered in the grid's order (axes in the file's order, the last varying
-fastest, seeds innermost), grouped by compiled program (``wfjax.api.program_key``: colonies
+fastest, seeds innermost), grouped by compiled program (``wfjax.plan.Plan.key``: colonies
 that differ only in seed and optimiser numbers share one), and cut into batches of ``batch``
 colonies of one group, each one ``tune_many`` call (the last of a group padded with copies,
 whose results are dropped). A colony's result depends on its own seed and settings only, so the
@@ -52,7 +52,7 @@ from typing import NamedTuple
 import numpy as np
 
 from wfjax import config as _config
-from wfjax import files
+from wfjax import files, xla
 from wfjax.checks import fail, integer
 
 TABLE = "results.csv"
@@ -131,12 +131,12 @@ class Study:
         """The batches: colonies grouped by compiled program (in order of first appearance),
         cut into runs of at most ``batch``; every batch of a group is run at the group's size
         (the last one padded), so a group compiles once."""
-        from wfjax.api import program_key
+        from wfjax.plan import plan
 
         groups: dict = {}
         for combo, cfg in enumerate(self.combinations):
             first = combo * len(self.seeds)
-            groups.setdefault(program_key(cfg), []).extend(range(first, first + len(self.seeds)))
+            groups.setdefault(plan(cfg).key, []).extend(range(first, first + len(self.seeds)))
         out = []
         for members in groups.values():
             size = min(self.batch, len(members))
@@ -408,6 +408,7 @@ def _broadcast(value: int, processes: int) -> int:
     return int(multihost_utils.broadcast_one_to_all(np.int32(value)))
 
 
+@xla.entry
 def run_study(
     study: Study,
     out,

@@ -42,6 +42,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from wfjax import xla
+
 WALL_HEIGHT = 0.2  # m
 WALL_THICKNESS = 0.002  # m
 CHASSIS_MASS = 0.4  # kg
@@ -362,6 +364,7 @@ def _median(values) -> float:
     return float(np.median(np.asarray(values, dtype=float)))
 
 
+@xla.entry
 def validate(result, out: Path | str | None = None, phases: int = PHASES) -> Validation:
     """Run ``result`` (a TuneResult) in MuJoCo from its SI export, from ``phases`` starts
     spread over one control period of travel, beside wfjax on the same starts; with ``out``,

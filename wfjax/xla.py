@@ -2,9 +2,10 @@
 
 wfjax is correct on plain JAX. On the CPU it is faster, compiles sooner, and a colony's result
 does not depend on how many colonies share a call, with the settings below, none of which is
-JAX's public API. ``apply()`` turns them on; the command line and the API's entry points
-(``wfjax.tune``, ``evaluate``, ``simulate``, ... and ``use_cpu_cores``) call it before they use
-JAX, and a user who drives ``wfjax.sim`` directly can call it too. ``import wfjax`` (or any
+JAX's public API. ``apply()`` turns them on; the command line and the entry points
+(``wfjax.tune``, ``evaluate``, ``simulate``, ..., ``study.run_study``, ``validate.validate``,
+``report.reproduce``: the ``entry`` decorator) and ``use_cpu_cores`` call it before they use
+JAX, and a user who drives ``wfjax.sim`` or ``wfjax.plan`` directly can call it too. ``import wfjax`` (or any
 of its modules) changes nothing in the process.
 
 Guards:
@@ -51,6 +52,7 @@ with its own switch (``WFJAX_SPIN_GATHER=off``) and is used only while these set
 
 from __future__ import annotations
 
+import functools
 import os
 import warnings
 
@@ -182,6 +184,18 @@ def apply() -> bool:
     unroll_threefry()
     _state["applied"] = True
     return True
+
+
+def entry(fn):
+    """Decorator on a public entry point (``wfjax.tune``, ``evaluate``, ``study.run_study``, ...):
+    ``apply()`` before it runs."""
+
+    @functools.wraps(fn)
+    def applied(*args, **kwargs):
+        apply()
+        return fn(*args, **kwargs)
+
+    return applied
 
 
 def active() -> bool:

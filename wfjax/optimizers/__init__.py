@@ -4,7 +4,6 @@ package loads them all."""
 import importlib
 import pkgutil
 
-from wfjax import devices as _devices  # noqa: F401  (first: it sets XLA's flags before any computation)
 from wfjax.optimizers.base import Optimizer, make, params, register, registered, sections, stages
 
 for _module in pkgutil.iter_modules(__path__):

@@ -18,7 +18,6 @@ beta or generation count overflows float32.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -27,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from wfjax.checks import number
-from wfjax.optimizers.base import Optimizer, register, scalar
+from wfjax.optimizers.base import Optimizer, factory, register, scalar
 from wfjax.optimizers.encoding import decode_digits
 
 NODES = 10
@@ -118,7 +117,7 @@ def aca_params(cfg) -> ACAParams:
     return ACAParams(*(scalar(v) for v in (a.alpha, a.beta, a.evaporation, a.q, a.tau0, a.eta0)))
 
 
-@functools.lru_cache(maxsize=64)
+@factory()
 def make_aca(place_values: tuple, population: int) -> Optimizer:
     """The ACA over digits with ``place_values`` ((3, D) nested tuple) and ``population`` ants."""
     place_values = np.asarray(place_values)

@@ -13,7 +13,6 @@ replace it.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -21,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from wfjax.checks import choice, integer, number
-from wfjax.optimizers.base import Optimizer, register, scalar
+from wfjax.optimizers.base import Optimizer, factory, register, scalar
 
 
 @dataclass(frozen=True)
@@ -87,7 +86,7 @@ def acor_params(cfg) -> ACORParams:
     return ACORParams(rank_weights(cfg.acor.archive_size, cfg.acor.q), scalar(cfg.acor.xi))
 
 
-@functools.lru_cache(maxsize=64)
+@factory()
 def make_acor(lower: tuple, upper: tuple, population: int, archive_size: int, guide: str) -> Optimizer:
     """ACOR in the box [lower, upper] ((3,) tuples) with ``population`` ants and an archive of
     ``archive_size``; ``guide`` is ``ant`` or ``dimension``."""

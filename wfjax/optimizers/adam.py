@@ -11,7 +11,6 @@ it instead at the ACA's best gains (a chain: see ``wfjax.optimizers.base``).
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -21,7 +20,7 @@ import numpy as np
 import optax
 
 from wfjax.checks import choice, fail, integer, number, triple
-from wfjax.optimizers.base import Optimizer, register, scalar
+from wfjax.optimizers.base import Optimizer, factory, register, scalar
 
 SCHEDULES = ("constant", "cosine", "exponential")
 
@@ -89,7 +88,7 @@ def adam_params(cfg) -> AdamParams:
     return AdamParams(scalar(cfg.adam.learning_rate), jnp.asarray(start, jnp.float32))
 
 
-@functools.lru_cache(maxsize=64)
+@factory()
 def make_adam(lower: tuple, upper: tuple, kind: str, steps: int) -> Optimizer:
     """Projected Adam in the box [lower, upper] ((3,) tuples) with schedule ``kind`` over
     ``steps`` steps."""

@@ -22,6 +22,7 @@ stage starts from the best gains so far (its ``init_at``) and runs its section's
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -47,6 +48,9 @@ class Optimizer(NamedTuple):
         uses_gradient: whether ``tell`` needs d fitness / d gains.
         init_at: ``(gains (3,), params) -> state`` starting at given gains, or None; an
             optimiser with it can be a later stage of a chain.
+        structure: a hashable key of the structure the functions close over (``factory``
+            sets it to the factory's name and arguments): two optimisers with equal keys
+            compile to the same program. () where unknown.
     """
 
     init: Callable[[jax.Array, Params], State]
@@ -54,6 +58,24 @@ class Optimizer(NamedTuple):
     tell: Callable[..., State]
     uses_gradient: bool = False
     init_at: Callable[[jax.Array, Params], State] | None = None
+    structure: tuple = ()
+
+
+def factory(maxsize: int = 64):
+    """Decorator on an optimiser factory ``make(*structure) -> Optimizer`` (hashable arguments:
+    sizes, tuples, names): cached on its arguments, and the Optimizer it returns records them
+    as its ``structure``, so that "same program" is a comparison of keys, not of objects."""
+
+    def wrap(make):
+        @functools.lru_cache(maxsize=maxsize)
+        @functools.wraps(make)
+        def cached(*args, **kwargs):
+            key = (make.__module__, make.__qualname__, args, tuple(sorted(kwargs.items())))
+            return make(*args, **kwargs)._replace(structure=key)
+
+        return cached
+
+    return wrap
 
 
 @dataclasses.dataclass(frozen=True)

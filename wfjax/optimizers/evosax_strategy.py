@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from wfjax.checks import fail, number
-from wfjax.optimizers.base import Optimizer, register
+from wfjax.optimizers.base import Optimizer, factory, register
 
 # Distribution-based strategies of evosax 0.3 known to work here (tests/test_evosax.py runs
 # the first four); others of that family are accepted too.
@@ -132,7 +132,7 @@ def finite_fitness(fitness):
     return jnp.where(finite, fitness, worst)
 
 
-@functools.lru_cache(maxsize=32)
+@factory(32)
 def make_evosax(name: str, population: int, lower: tuple, upper: tuple) -> Optimizer:
     """The adapter of evosax strategy ``name`` with ``population`` samples on the box."""
     strategy = _strategy(name, population)

@@ -21,7 +21,6 @@ population that the last ``tell`` scored.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -30,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from wfjax.checks import choice, fail, integer, number
-from wfjax.optimizers.base import Optimizer, register, scalar
+from wfjax.optimizers.base import Optimizer, factory, register, scalar
 from wfjax.optimizers.encoding import decode_digits
 
 GA_ENCODINGS = ("digits", "real")
@@ -111,7 +110,7 @@ def ga_params(cfg) -> GAParams:
     return GAParams(scalar(g.crossover_rate), scalar(g.mutation_rate), scalar(g.mutation_scale))
 
 
-@functools.lru_cache(maxsize=64)
+@factory()
 def make_ga(
     place_values: tuple, population: int, encoding: str, tournament_size: int, elitism: int
 ) -> Optimizer:

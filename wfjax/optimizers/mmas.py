@@ -28,7 +28,6 @@ on how many colonies share the call.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -38,7 +37,7 @@ import numpy as np
 
 from wfjax.checks import fail, number
 from wfjax.optimizers.aca import NODES, roulette, transition_log_probabilities
-from wfjax.optimizers.base import Optimizer, register, scalar
+from wfjax.optimizers.base import Optimizer, factory, register, scalar
 from wfjax.optimizers.encoding import decode_digits
 
 
@@ -130,7 +129,7 @@ def mmas_params(cfg) -> MMASParams:
     )
 
 
-@functools.lru_cache(maxsize=64)
+@factory()
 def make_mmas(place_values: tuple, population: int) -> Optimizer:
     """MMAS over digits with ``place_values`` ((3, D) nested tuple) and ``population`` ants."""
     place_values = np.asarray(place_values)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wfjax import api, files
+from wfjax import api, files, xla
 from wfjax.config import TuneConfig
 from wfjax.margins import RequirementsConfig
 from wfjax.report import stats
@@ -93,6 +93,7 @@ def _stage(checkpoint, key: str, cfg: TuneConfig, seeds: list, run):
     return results, extra
 
 
+@xla.entry
 def reproduce(
     seeds: int = 30,
     generations: int = 300,

@@ -14,7 +14,6 @@ Example::
     fitness = jax.jit(jax.vmap(lambda g: wfjax.sim.rollout(g, params, static).fitness))(gains)
 """
 
-from wfjax import devices as _devices  # noqa: F401  (first: it sets XLA's flags before any computation)
 from wfjax.sim.params import RolloutStatic, SimParams, plant_substeps, sim_params, wall_arrays
 from wfjax.sim.rollout import LANES, Summary, Trace, rollout, rollouts, worst_fitness
 
