@@ -51,7 +51,7 @@ def test_one_generation_of_eqs_13_to_17_by_hand():
     opt, params = wfjax.optimizers.make(cfg), wfjax.optimizers.params(cfg)
     state = opt.init(jax.random.key(0), params)
     paths = jnp.array([[3, 5, 7], [3, 0, 9]], jnp.int32)
-    state = opt.tell(state, paths, jnp.array([2.0, 1.0]), params)
+    state = opt.tell(jax.random.key(0), state, paths, jnp.array([2.0, 1.0]), params)
     np.testing.assert_array_equal(np.asarray(state.best_path), [3, 0, 9])
     assert float(state.best_fitness) == 1.0
     # eta = 1 + (10 - |j - best_i|) / 10

@@ -31,7 +31,7 @@ def test_tell_keeps_the_k_best_sorted():
     opt, params = wfjax.optimizers.make(cfg), wfjax.optimizers.params(cfg)
     state = opt.init(jax.random.key(0), params)
     gains = jnp.array([[0.1] * 3, [0.2] * 3, [0.3] * 3, [0.4] * 3])
-    state = opt.tell(state, gains, jnp.array([4.0, 1.0, 3.0, 2.0]), params)
+    state = opt.tell(jax.random.key(0), state, gains, jnp.array([4.0, 1.0, 3.0, 2.0]), params)
     np.testing.assert_allclose(np.asarray(state.fitness), [1.0, 2.0, 3.0])
     np.testing.assert_allclose(np.asarray(state.archive[:, 0]), [0.2, 0.4, 0.3])
     new, _ = opt.ask(jax.random.key(1), state, params)

@@ -19,7 +19,7 @@ def test_elitism_keeps_the_best_unchanged():
     opt, params = make(population=10, elitism=2, mutation_rate=1.0)  # every non-elite gene mutates
     state = opt.init(jax.random.key(0), params)
     fitness = jnp.arange(10.0)[::-1]  # member 9 is best, then 8
-    state = opt.tell(state, state.genomes, fitness, params)
+    state = opt.tell(jax.random.key(0), state, state.genomes, fitness, params)
     _, children = opt.ask(jax.random.key(1), state, params)
     np.testing.assert_array_equal(np.asarray(children[0]), np.asarray(state.genomes[9]))
     np.testing.assert_array_equal(np.asarray(children[1]), np.asarray(state.genomes[8]))
@@ -68,6 +68,6 @@ def test_ga_converges_on_a_quadratic_within_bounds(encoding):
 def test_real_mutation_respects_bounds():
     opt, params = make(population=64, encoding="real", mutation_rate=1.0, mutation_scale=10.0)
     state = opt.init(jax.random.key(0), params)
-    state = opt.tell(state, state.genomes, jnp.zeros(64), params)
+    state = opt.tell(jax.random.key(0), state, state.genomes, jnp.zeros(64), params)
     gains, _ = opt.ask(jax.random.key(1), state, params)
     assert float(gains.min()) >= 0.0 and float(gains.max()) <= 0.99999 + 1e-6

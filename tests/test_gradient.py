@@ -8,11 +8,16 @@ import pytest
 
 import wfjax
 
+# The unconstrained problem unless a test says otherwise: the gradient of the requirements'
+# penalty (through the margins' root finding) compiles for a minute per program;
+# test_gradient_of_invalid_gains_is_finite takes it once, with the defaults.
+NONE = wfjax.RequirementsConfig.none()
 # A smooth region: a straight wall, the robot starts 15 cm too far out and converges to
 # 20 cm without any clamp switching or collision.
 SMOOTH = wfjax.TuneConfig(
     course=wfjax.CourseConfig(preset="straight", start=(0.0, 35.0, 0.0)),
     simulation=wfjax.SimulationConfig(steps=300, precision="float64"),
+    requirements=NONE,
 )
 
 
@@ -43,7 +48,7 @@ def test_gradient_of_invalid_gains_is_finite():
 
 
 def test_adam_decreases_the_simulator_objective():
-    result = wfjax.tune(wfjax.TuneConfig(optimizer="adam", generations=40))
+    result = wfjax.tune(wfjax.TuneConfig(optimizer="adam", generations=40, requirements=NONE))
     best = result.history.best_fitness
     assert best[-1] < best[0]
     assert result.history.best_gains.shape == (40, 3)
@@ -63,7 +68,7 @@ def test_adam_converges_on_a_quadratic_and_respects_bounds():
 
 def test_aca_plus_adam_is_never_worse_than_aca_alone():
     for seed in (0, 1):
-        cfg = wfjax.TuneConfig(seed=seed, generations=40, adam=wfjax.AdamConfig(steps=20))
+        cfg = wfjax.TuneConfig(seed=seed, generations=40, adam=wfjax.AdamConfig(steps=20), requirements=NONE)
         aca = wfjax.tune(cfg)
         both = wfjax.tune(dataclasses.replace(cfg, optimizer="aca+adam"))
         assert both.fitness <= aca.fitness

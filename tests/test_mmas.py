@@ -49,7 +49,7 @@ def test_one_tell_by_hand():
     state = opt.init(jax.random.key(0), params)
     np.testing.assert_array_equal(np.asarray(state.pheromone), 0.5)
     paths = jnp.array([[3, 5, 7], [3, 0, 9]], jnp.int32)
-    state = opt.tell(state, paths, jnp.array([2.0, 1.0]), params)
+    state = opt.tell(jax.random.key(0), state, paths, jnp.array([2.0, 1.0]), params)
     # cf = 0 at the start: the iteration-best (3, 0, 9) deposits alone
     want = np.full((3, 10), 0.5)
     for layer, node in enumerate((3, 0, 9)):
@@ -60,7 +60,7 @@ def test_one_tell_by_hand():
     np.testing.assert_array_equal(np.asarray(state.restart_path), [3, 0, 9])
     assert float(state.restart_fitness) == 1.0 and int(state.restarts) == 0
     # a worse generation keeps the restart-best
-    state = opt.tell(state, paths, jnp.array([5.0, 4.0]), params)
+    state = opt.tell(jax.random.key(0), state, paths, jnp.array([5.0, 4.0]), params)
     assert float(state.restart_fitness) == 1.0
 
 
@@ -72,7 +72,7 @@ def test_trails_stay_within_their_bounds_and_a_converged_colony_restarts():
     seen_restart = False
     for generation in range(6):
         before = state
-        state = opt.tell(state, paths, jnp.array([1.0, 1.0]) - 0.01 * generation, params)
+        state = opt.tell(jax.random.key(0), state, paths, jnp.array([1.0, 1.0]) - 0.01 * generation, params)
         tau = np.asarray(state.pheromone)
         assert tau.min() >= 0.01 - 1e-7 and tau.max() <= 0.99 + 1e-7
         if int(state.restarts) > int(before.restarts):

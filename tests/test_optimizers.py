@@ -15,6 +15,7 @@ import pytest
 
 import wfjax
 from wfjax import optimizers
+from wfjax.plan import plan
 
 NAMES = optimizers.registered()
 TARGET = jnp.array([0.2, 0.4, 0.6])
@@ -25,6 +26,9 @@ def parabola(g):
 
 
 def config(name, **kwargs):
+    # the unconstrained problem: these checks are of the optimiser interface (test_requirements
+    # has the requirements'), and adam's gradient through the margins compiles for minutes
+    kwargs.setdefault("requirements", wfjax.RequirementsConfig.none())
     return wfjax.TuneConfig(optimizer=name, population=8, generations=6, chunk=3, **kwargs)
 
 
@@ -83,7 +87,7 @@ def test_seeds_vmapped_together_equal_each_seed_alone(name):
 def test_new_numbers_do_not_recompile_and_share_a_program(name):
     cfg = config(name)
     other = changed_numbers(cfg, name)
-    assert optimizers.make(other) is optimizers.make(cfg)  # structure only
+    assert plan(other).key == plan(cfg).key  # structure only
     wfjax.minimize(parabola, cfg)
     again = wfjax.minimize(parabola, other)
     assert again.timing.compile_s == 0.0

@@ -158,6 +158,7 @@ TuneConfig = dataclasses.make_dataclass(
     frozen=True,
 )
 TuneConfig.__module__ = __name__  # make_dataclass's module= is Python 3.12+
+optimizers.base.seal(__name__)  # a section registered now would have no field
 TuneConfig.__doc__ = f"""Everything a tuning run needs (a frozen dataclass).
 
 Top-level fields: ``optimizer`` (one of {optimizers.registered()} or a chain such as

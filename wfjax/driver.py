@@ -39,22 +39,24 @@ class Carry(NamedTuple):
     key: jax.Array  # (S,) PRNG keys
 
 
+TELL_STREAM = 1  # a tell's key: its generation's ask key folded with this
+
+
 def _generation(optimizer, objective, args, opt_params, carry: Carry, generation):
     """One generation of S colonies: ask, score all S x N candidates in one call, tell."""
     keys = jax.vmap(jax.random.fold_in, (0, None))(carry.key, generation)
     gains, population = jax.vmap(optimizer.ask)(keys, carry.opt_state, opt_params)  # (S, N, 3)
     seeds, n = gains.shape[0], gains.shape[1]
     flat_gains = gains.reshape(seeds * n, 3)
+    grad = None
     if optimizer.uses_gradient:
         flat, grad = objective.value_and_gradient(flat_gains, args)
         grad = grad.reshape(seeds, n, 3)
     else:
         flat = objective.fitness(flat_gains, args)
     fitness = sanitize(jnp.asarray(flat, jnp.float32).reshape(seeds, n))
-    if optimizer.uses_gradient:
-        opt_state = jax.vmap(optimizer.tell)(carry.opt_state, population, fitness, opt_params, grad)
-    else:
-        opt_state = jax.vmap(optimizer.tell)(carry.opt_state, population, fitness, opt_params)
+    tell_keys = jax.vmap(jax.random.fold_in, (0, None))(keys, TELL_STREAM)  # each colony's own
+    opt_state = jax.vmap(optimizer.tell)(tell_keys, carry.opt_state, population, fitness, opt_params, grad)
     # The optimiser's state keeps its own dtypes (float32) when the simulation runs in float64:
     # under x64 an update such as ``eta + (10 - d) / 10`` is promoted, which a scan refuses.
     opt_state = jax.tree_util.tree_map(_keep_dtype, opt_state, carry.opt_state)

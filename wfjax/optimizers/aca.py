@@ -137,7 +137,8 @@ def make_aca(place_values: tuple, population: int) -> Optimizer:
         paths = roulette(key, log_p, population)
         return decode_digits(paths, place_values), paths
 
-    def tell(state, paths, fitness, params):
+    def tell(key, state, paths, fitness, params, gradient=None):
+        del key, gradient
         k = jnp.argmin(fitness)
         improved = fitness[k] < state.best_fitness
         best_path = jnp.where(improved, paths[k], state.best_path)

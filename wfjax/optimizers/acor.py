@@ -110,8 +110,8 @@ def make_acor(lower: tuple, upper: tuple, population: int, archive_size: int, gu
         gains = jnp.clip(gains, lower, upper)
         return gains, gains
 
-    def tell(state, gains, fitness, params):
-        del params
+    def tell(key, state, gains, fitness, params, gradient=None):
+        del key, params, gradient
         pool = jnp.concatenate([state.archive, gains])
         pool_fitness = jnp.concatenate([state.fitness, fitness.astype(jnp.float32)])
         best = jnp.argsort(pool_fitness, stable=True)[:k]

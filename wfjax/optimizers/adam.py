@@ -110,8 +110,8 @@ def make_adam(lower: tuple, upper: tuple, kind: str, steps: int) -> Optimizer:
         del key, params
         return state.gains, state.gains
 
-    def tell(state, gains, fitness, params, gradient):
-        del gains, fitness
+    def tell(key, state, gains, fitness, params, gradient=None):
+        del key, gains, fitness
         updates, opt_state = transform(params).update(
             gradient.astype(jnp.float32), state.opt_state, state.gains
         )

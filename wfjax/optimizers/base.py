@@ -2,8 +2,8 @@
 
 An optimiser is a set of pure functions over a NamedTuple state of arrays (optax and evosax
 are the models) that take their numeric hyperparameters as a ``params`` pytree of arrays
-(evosax's habit): ``init(key, params)``, ``ask(key, state, params)``, ``tell(state,
-population, fitness, params)``. Hyperparameters are never stored in the state, and the
+(evosax's habit): ``init(key, params)``, ``ask(key, state, params)``, ``tell(key, state,
+population, fitness, params, gradient=None)``. Hyperparameters are never stored in the state, and the
 functions close over structure only (population size, number of digits, archive size,
 schedule kind): factories are cached on that structure, so changing a number (the ACA's
 beta, the GA's mutation rate) reuses the compiled program, and colonies with different
@@ -42,9 +42,10 @@ class Optimizer(NamedTuple):
         init: ``(key, params) -> state``.
         ask: ``(key, state, params) -> (gains (N, 3) float32, population)``; ``population`` is
             the optimiser's own representation (digit paths, genomes) passed back to ``tell``.
-        tell: ``(state, population, fitness (N,), params) -> state``; fitness has NaN
-            replaced by +inf by the caller. With ``uses_gradient`` it is
-            ``(state, population, fitness, params, gradient (N, 3)) -> state``.
+        tell: ``(key, state, population, fitness (N,), params, gradient=None) -> state``;
+            ``key`` is the colony's own for this generation (not the ask's); fitness has NaN
+            replaced by +inf by the caller; ``gradient`` is d fitness / d gains (N, 3) when
+            ``uses_gradient``, else None.
         uses_gradient: whether ``tell`` needs d fitness / d gains.
         init_at: ``(gains (3,), params) -> state`` starting at given gains, or None; an
             optimiser with it can be a later stage of a chain.
@@ -99,17 +100,40 @@ class Entry:
 
 
 _REGISTRY: dict[str, Entry] = {}
+_SEALED: list[str] = []  # set once ``TuneConfig`` is built from the registry (wfjax.config)
 
 
 def register(name: str, section: type, params: Callable, stage_steps: Callable | None = None):
     """Decorator on ``build(cfg) -> Optimizer``: make it available as ``optimizer = name``,
-    with its config section ``cfg.<name>`` of type ``section``."""
+    with its config section ``cfg.<name>`` of type ``section``.
+
+    An optimiser from outside wfjax registers the same way, before ``wfjax.config`` loads
+    (``TuneConfig`` gains a field per registered section when it is built: the first use of
+    ``wfjax.TuneConfig``, ``tune`` or the command line); importing ``wfjax`` or this module
+    does not load it. docs/optimisers.md has a ten-line example.
+
+    Raises:
+        RuntimeError: ``TuneConfig`` is built already, or ``name`` is taken.
+    """
 
     def wrap(build):
+        if _SEALED:
+            raise RuntimeError(
+                f"optimizer {name!r} is registered too late: TuneConfig was built already (by {_SEALED[0]}); "
+                "register optimisers before wfjax.config loads (before the first use of wfjax.TuneConfig)"
+            )
+        if name in _REGISTRY:
+            taken = _REGISTRY[name].build.__module__
+            raise RuntimeError(f"optimizer {name!r} is registered already (by {taken})")
         _REGISTRY[name] = Entry(name, section, build, params, stage_steps)
         return build
 
     return wrap
+
+
+def seal(by: str) -> None:
+    """Close the registry: ``TuneConfig`` was built from it (``by`` names where)."""
+    _SEALED.append(by)
 
 
 def registered() -> tuple[str, ...]:

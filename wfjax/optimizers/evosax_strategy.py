@@ -147,9 +147,9 @@ def make_evosax(name: str, population: int, lower: tuple, upper: tuple) -> Optim
         gains = lo + span * reflect(z)
         return gains.astype(jnp.float32), (z, asked)
 
-    def tell(state, population, fitness, params):
+    def tell(key, state, population, fitness, params, gradient=None):
+        del gradient
         z, asked = population
-        key = jax.random.fold_in(jax.random.key(0), state.generation_counter)
         new, _ = strategy.tell(key, z, finite_fitness(fitness), asked, params.strategy)
         return new
 

@@ -162,8 +162,8 @@ def make_ga(
         )
         return decode(genomes), genomes
 
-    def tell(state, genomes, fitness, params):
-        del params
+    def tell(key, state, genomes, fitness, params, gradient=None):
+        del key, params, gradient
         return GAState(genomes, fitness.astype(jnp.float32), state.generation + 1)
 
     return Optimizer(init, ask, tell)
