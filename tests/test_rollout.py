@@ -12,7 +12,7 @@ from conftest import GOOD_GAINS
 
 import wfjax
 from wfjax import objective, xla
-from wfjax.sim.rollout import LANES, SEQUENTIAL_BYTES, block_size
+from wfjax.sim.layout import LANES, SEQUENTIAL_BYTES, block_size
 
 # the robot alone, without the default [requirements]' penalty (tests/test_requirements.py tests it)
 UNCONSTRAINED = wfjax.RequirementsConfig.none()

@@ -5,7 +5,9 @@ over scenarios) and ``RolloutStatic`` (Python sizes, static under jit); ``rollou
 params, static, key)`` runs one robot as a single ``lax.scan`` and returns its ``Summary``
 (or also its per-step ``Trace``). Modules: ``course`` (walls, presets), ``sensor`` (ray
 casting), ``robot`` (differential drive), ``controller`` (PID), ``rollout`` (the loop),
-``params`` (SimParams from a configuration), ``config`` (their configuration sections),
+``layout`` (how ``rollouts`` arranges a batch for XLA's CPU: lanes, blocks, the unrolled
+cast; no result depends on it), ``params`` (SimParams from a configuration), ``config`` (their
+configuration sections),
 ``occupancy`` (courses from ROS occupancy maps; NumPy and scikit-image, host side only).
 
 Example::
@@ -14,8 +16,9 @@ Example::
     fitness = jax.jit(jax.vmap(lambda g: wfjax.sim.rollout(g, params, static).fitness))(gains)
 """
 
+from wfjax.sim.layout import LANES, rollouts
 from wfjax.sim.params import RolloutStatic, SimParams, plant_substeps, sim_params, wall_arrays
-from wfjax.sim.rollout import LANES, Summary, Trace, rollout, rollouts, worst_fitness
+from wfjax.sim.rollout import Summary, Trace, rollout, worst_fitness
 
 __all__ = [
     "LANES",
