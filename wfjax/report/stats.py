@@ -1,16 +1,17 @@
-"""Small statistics for comparing optimisers over seeds (NumPy only, no SciPy).
+"""Small statistics for comparing optimisers over seeds.
 
 - ``mann_whitney_u``: two-sided Mann-Whitney U test, normal approximation with tie and
-  continuity corrections (fine for the 10-100 seeds of a reproduction).
+  continuity corrections (SciPy's ``mannwhitneyu``, ``method="asymptotic"``: fine for the
+  10-100 seeds of a reproduction; SciPy comes with JAX).
 - ``median_iqr``: median and inter-quartile range.
 """
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import numpy as np
+import scipy.stats
 
 
 class MannWhitney(NamedTuple):
@@ -22,20 +23,9 @@ class MannWhitney(NamedTuple):
     effect: float
 
 
-def rankdata(values: np.ndarray) -> np.ndarray:
+def rankdata(values) -> np.ndarray:
     """Ranks 1..n, ties given their average rank."""
-    values = np.asarray(values, dtype=np.float64)
-    order = np.argsort(values, kind="mergesort")
-    ranks = np.empty(len(values))
-    sorted_values = values[order]
-    k = 0
-    while k < len(values):
-        j = k
-        while j + 1 < len(values) and sorted_values[j + 1] == sorted_values[k]:
-            j += 1
-        ranks[order[k : j + 1]] = 0.5 * (k + j) + 1.0
-        k = j + 1
-    return ranks
+    return scipy.stats.rankdata(np.asarray(values, dtype=np.float64))
 
 
 def mann_whitney_u(a, b) -> MannWhitney:
@@ -45,19 +35,16 @@ def mann_whitney_u(a, b) -> MannWhitney:
     n1, n2 = len(a), len(b)
     if n1 == 0 or n2 == 0:
         raise ValueError("mann_whitney_u needs two non-empty samples")
-    ranks = rankdata(np.concatenate([a, b]))
-    u1 = float(ranks[:n1].sum() - n1 * (n1 + 1) / 2)
-    mean = n1 * n2 / 2
-    _, counts = np.unique(np.concatenate([a, b]), return_counts=True)
-    n = n1 + n2
-    tie = float(np.sum(counts**3 - counts)) / (n * (n - 1)) if n > 1 else 0.0
-    variance = n1 * n2 / 12 * ((n + 1) - tie)
-    if variance <= 0:
+    both = np.concatenate([a, b])
+    # tested on the ranks: SciPy's own statistic turns an infinite value into NaN
+    ranked = rankdata(both)
+    u1 = float(ranked[:n1].sum() - n1 * (n1 + 1) / 2)  # pairs with a > b, ties 1/2
+    if np.all(both == both[0]):  # no order at all: SciPy's variance is 0 (p = NaN)
         return MannWhitney(u1, 1.0, 0.5)
-    z = (abs(u1 - mean) - 0.5) / math.sqrt(variance)
-    p = min(1.0, math.erfc(max(z, 0.0) / math.sqrt(2)))
-    # u1 counts pairs with a > b (ties 1/2); effect = P(a < b)
-    return MannWhitney(u1, p, 1.0 - u1 / (n1 * n2))
+    test = scipy.stats.mannwhitneyu(
+        ranked[:n1], ranked[n1:], alternative="two-sided", method="asymptotic", use_continuity=True
+    )
+    return MannWhitney(u1, min(1.0, float(test.pvalue)), 1.0 - u1 / (n1 * n2))
 
 
 def median_iqr(values) -> tuple[float, float, float]:
