@@ -10,6 +10,7 @@ import pytest
 
 import wfjax
 from wfjax import cli
+from wfjax.report import text
 
 
 def run(capsys, *argv):
@@ -271,7 +272,7 @@ def test_run_time_estimate_by_hand():
     margins = dataclasses.replace(cfg, requirements=wfjax.RequirementsConfig(min_phase_margin=30.0))
     assert driver.estimated_run_seconds(margins) == pytest.approx(want + 10 * 50 * driver.MARGINS_S)
     assert (
-        cli._duration(42.0) == "42 s" and cli._duration(2044.0) == "34 min" and cli._duration(7200) == "2.0 h"
+        text.duration(42.0) == "42 s" and text.duration(2044.0) == "34 min" and text.duration(7200) == "2.0 h"
     )
 
 
