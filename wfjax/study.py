@@ -71,8 +71,11 @@ RESULTS = (
     "heading_rms_deg",
     "perturbation",
 )
-INTEGERS = ("generations_to_stabilise", "crashed")  # results written as integers
+INTEGERS = ("generations_to_stabilise", "crashed", "batch")  # columns written as integers
 TIMING = ("batch", "compile_s", "run_s")  # per batch; they differ between runs
+# What a process computes for each colony of its batch, in this order: a float64 row, so that
+# the processes of a distributed study can gather their batches exactly (``_gather``).
+PAYLOAD = (*RESULTS, "compile_s", "run_s")
 MAX_SEEDS = 1_000_000
 # Every combination is built and checked as a TuneConfig before anything runs (about 3 ms
 # each on a 2-core box): 10,000 take half a minute; a million would sit silent for most of an hour.
@@ -277,23 +280,15 @@ def cell_text(value) -> str:
     return str(value)
 
 
-def _rows(study: Study, colonies, payload: np.ndarray) -> str:
-    """CSV text of the rows of one batch (``payload``: (n, len(RESULTS) + len(TIMING)))."""
+def _rows(study: Study, colonies, payload: np.ndarray, batch: int) -> str:
+    """CSV text of the rows of batch ``batch`` (``payload``: (n, len(PAYLOAD)))."""
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     for colony, numbers in zip(colonies, payload, strict=True):
-        results = [int(v) if k in INTEGERS else float(v) for k, v in zip(RESULTS, numbers, strict=False)]
-        timing = [int(numbers[len(RESULTS)]), *(float(v) for v in numbers[len(RESULTS) + 1 :])]
+        row = {**dict(zip(PAYLOAD, numbers, strict=True)), "batch": batch}
+        cells = [int(row[k]) if k in INTEGERS else float(row[k]) for k in (*RESULTS, *TIMING)]
         seed = study.seeds[colony % len(study.seeds)]
-        writer.writerow(
-            [
-                colony,
-                *map(cell_text, study.values(colony)),
-                seed,
-                *map(cell_text, results),
-                *map(cell_text, timing),
-            ]
-        )
+        writer.writerow([colony, *map(cell_text, study.values(colony)), seed, *map(cell_text, cells)])
     return buffer.getvalue()
 
 
@@ -360,24 +355,23 @@ def _append(path: Path, text: str) -> None:
 
 # ----------------------------------------------------------------------------- running
 def _payload(results, width: int) -> np.ndarray:
-    """(width, len(RESULTS) + 2) float64 numbers of a batch's results (rows past them: NaN)."""
+    """(width, len(PAYLOAD)) float64 numbers of a batch's results (rows past them: NaN)."""
     from wfjax.report.metrics import first_within
 
-    out = np.full((width, len(RESULTS) + 2), np.nan)
+    out = np.full((width, len(PAYLOAD)), np.nan)
     for k, r in enumerate(results):
         d = r.diagnostics
-        out[k] = [
-            r.fitness,
-            first_within(r.history.best_fitness),
-            *r.gains,
-            float(bool(r.summary["crashed"])),
-            r.summary["progress"],
-            d.get("clamp_fraction", np.nan),
-            d.get("heading_rms_deg", np.nan),
-            d.get("perturbation", np.nan),
-            r.timing.compile_s,
-            r.timing.run_s,
-        ]
+        row = {
+            "final_fitness": r.fitness,
+            "generations_to_stabilise": first_within(r.history.best_fitness),
+            **dict(zip(("kp", "ki", "kd"), r.gains, strict=True)),
+            "crashed": float(bool(r.summary["crashed"])),
+            "progress_cm": r.summary["progress"],
+            **{name: d.get(name, np.nan) for name in ("clamp_fraction", "heading_rms_deg", "perturbation")},
+            "compile_s": r.timing.compile_s,
+            "run_s": r.timing.run_s,
+        }
+        out[k] = [row[name] for name in PAYLOAD]
     return out
 
 
@@ -458,7 +452,7 @@ def run_study(
         for first in range(0, len(todo), processes):
             group = todo[first : first + processes]
             mine = group[me] if me < len(group) else None
-            payload = np.full((study.batch, len(RESULTS) + 2), np.nan)
+            payload = np.full((study.batch, len(PAYLOAD)), np.nan)
             if mine is not None:
                 payload = _run_batch(study, batches[mine])
             gathered = _gather(payload, processes)
@@ -466,9 +460,7 @@ def run_study(
                 _append(
                     table,
                     "".join(
-                        _rows(
-                            study, batches[b].members, _with_batch(gathered[p, : len(batches[b].members)], b)
-                        )
+                        _rows(study, batches[b].members, gathered[p, : len(batches[b].members)], b)
                         for p, b in enumerate(group)
                     ),
                 )
@@ -505,10 +497,3 @@ def _prepare(study: Study, batches, out: Path, resume: bool, force: bool) -> int
     if not table.exists():
         files.write_text(table, _csv_text([study.columns]))
     return done
-
-
-def _with_batch(numbers: np.ndarray, batch: int) -> np.ndarray:
-    """Insert the batch index before the timing columns."""
-    return np.concatenate(
-        [numbers[:, : len(RESULTS)], np.full((len(numbers), 1), batch), numbers[:, len(RESULTS) :]], axis=1
-    )
