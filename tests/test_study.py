@@ -279,3 +279,14 @@ def test_a_report_breaks_an_optimiser_axis_down_per_problem(tmp_path, capsys):
             for c in ("l_room", "corridor")
         ]
         assert f"| {beta} | {cells[0]:.5g} | {cells[1]:.5g} |" in text
+
+
+def test_start_processes_names_its_arguments_in_python():
+    # the command line's --cores / --coordinator ... go through the same function, spelled as flags
+    with pytest.raises(ValueError, match="coordinator, num_processes and process_id go together"):
+        study.start_processes(coordinator="localhost:1")
+    with pytest.raises(ValueError, match="cores 0 is invalid: must be >= 1"):
+        study.start_processes(cores=0)
+    with pytest.raises(ValueError, match="process_id 2 num_processes 2 is invalid"):
+        study.start_processes(coordinator="localhost:1", num_processes=2, process_id=2)
+    assert study.start_processes() is False  # nothing asked: not distributed, nothing changed

@@ -434,28 +434,13 @@ def _flush_print(line: str) -> None:
 
 
 def _start_processes(args) -> bool:
-    """``--cores`` and ``jax.distributed`` for a study, before JAX starts; whether distributed."""
-    from wfjax import devices
+    """``--cores`` and ``jax.distributed`` for a study (``study.start_processes``)."""
+    from wfjax import study
 
-    if args.cores is not None:
-        if args.cores < 1:
-            raise UsageError(f"--cores {args.cores} is invalid: must be >= 1")
-        devices.request_cpu_cores(args.cores)
-    given = [args.coordinator is not None, args.num_processes is not None, args.process_id is not None]
-    if not any(given):
-        return False
-    if not all(given):
-        raise UsageError("--coordinator, --num-processes and --process-id go together")
-    if args.num_processes < 1 or not 0 <= args.process_id < args.num_processes:
-        raise UsageError(
-            f"--process-id {args.process_id} --num-processes {args.num_processes} is invalid: "
-            "must be 0 <= process id < number of processes"
-        )
-    import jax
-
-    jax.config.update("jax_cpu_collectives_implementation", "gloo")
-    jax.distributed.initialize(args.coordinator, num_processes=args.num_processes, process_id=args.process_id)
-    return True
+    return study.start_processes(
+        args.cores, args.coordinator, args.num_processes, args.process_id,
+        spelled=lambda name: "--" + name.replace("_", "-"),
+    )  # fmt: skip
 
 
 def _load_only(args):

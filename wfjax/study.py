@@ -402,6 +402,50 @@ def _broadcast(value: int, processes: int) -> int:
     return int(multihost_utils.broadcast_one_to_all(np.int32(value)))
 
 
+def start_processes(
+    cores: int | None = None,
+    coordinator: str | None = None,
+    num_processes: int | None = None,
+    process_id: int | None = None,
+    spelled: Callable[[str], str] = str,
+) -> bool:
+    """Before JAX starts: expose ``cores`` CPU cores as devices, and with all three of
+    ``coordinator`` (process 0's HOST:PORT), ``num_processes`` and ``process_id`` join a
+    ``jax.distributed`` study (CPU collectives over gloo): every process then calls
+    ``run_study`` with the same study, process 0 writes, and ``jax.distributed.shutdown()``
+    ends it. ``spelled``: how a message names an argument (the command line's flags).
+
+    Returns:
+        Whether the study is distributed.
+
+    Raises:
+        ValueError: a count below 1, a process id outside [0, num_processes), or only some
+            of the three distributed arguments.
+    """
+    from wfjax import devices
+
+    if cores is not None:
+        if cores < 1:
+            raise ValueError(f"{spelled('cores')} {cores} is invalid: must be >= 1")
+        devices.request_cpu_cores(cores)
+    names = ("coordinator", "num_processes", "process_id")
+    given = [v is not None for v in (coordinator, num_processes, process_id)]
+    if not any(given):
+        return False
+    if not all(given):
+        raise ValueError(f"{', '.join(map(spelled, names[:2]))} and {spelled(names[2])} go together")
+    if num_processes < 1 or not 0 <= process_id < num_processes:
+        raise ValueError(
+            f"{spelled('process_id')} {process_id} {spelled('num_processes')} {num_processes} is invalid: "
+            "must be 0 <= process id < number of processes"
+        )
+    import jax
+
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(coordinator, num_processes=num_processes, process_id=process_id)
+    return True
+
+
 @xla.entry
 def run_study(
     study: Study,
