@@ -305,3 +305,27 @@ def test_strings_from_a_result_file_cannot_inject_code(tmp_path):
     params = yaml.safe_load(export.ros2_parameters(result))
     assert list(params) == ["wall_follower"]
     assert export.safe_text(evil) == "1.0? ?/??define WFJAX_KP 99?/? ?"  # quote, *, newline, # -> ?
+
+
+def test_provenance_fitness_is_the_course_s_when_the_tune_scored_another_objective():
+    # A result that misses its requirements carries the penalty in result.fitness; the file's
+    # course cannot reproduce that, so provenance.fitness is the nominal robot's, and the tuned
+    # objective comes beside it, named.
+    strict = wfjax.TuneConfig(requirements=wfjax.RequirementsConfig(min_phase_margin=80.0))
+    result = result_of(GOOD_GAINS, strict)
+    result = dataclasses.replace(
+        result, summary={**result.summary, "nominal_fitness": float(wfjax.evaluate(GOOD_GAINS, NOMINAL)[0])}
+    )
+    assert result.fitness > result.summary["nominal_fitness"]  # penalised
+    exported = json.loads(export.controller_json(result))
+    provenance = exported["provenance"]
+    assert provenance["fitness"] == float(wfjax.evaluate(GOOD_GAINS, NOMINAL)[0])
+    assert provenance["tuned_fitness"] == result.fitness
+    assert "miss the [requirements]" in provenance["tuned_objective"]
+    assert robot_from_export.drive(exported)["fitness"] * 1e4 == pytest.approx(
+        provenance["fitness"], rel=1e-3
+    )
+    assert f"tuned objective {result.fitness!r}" in export.export(result, "header")
+    # a result that meets them, or an unconstrained one, has one fitness and no tuned_* fields
+    plain = json.loads(export.controller_json(result_of(GOOD_GAINS, NOMINAL)))["provenance"]
+    assert "tuned_fitness" not in plain

@@ -144,13 +144,34 @@ def _num(value: float) -> str:
     return repr(float(value))
 
 
+def course_fitness(result) -> float:
+    """What the result's gains score on the course a file describes: the nominal robot's
+    fitness, without the robust aggregate or the requirements' penalty (the tuned objective,
+    ``result.fitness``, differs from it where either is on)."""
+    return float(result.summary.get("nominal_fitness", result.fitness))
+
+
+def tuned_objective(result) -> str | None:
+    """Why ``result.fitness`` is not ``course_fitness`` (None where they are the same)."""
+    cfg = result.config
+    if course_fitness(result) == float(result.fitness):
+        return None
+    if cfg.robust.samples:
+        return f"robust {cfg.robust.aggregate} over {cfg.robust.samples} scenarios"
+    return "penalised: the gains miss the [requirements] (wfjax.margins)"
+
+
 def _provenance(result) -> list[str]:
     cfg = result.config
-    return [
+    lines = [
         f"wfjax {safe_text(result.versions.get('wfjax', '?'))} result, config sha256 {config_digest(cfg)}",
         f"optimizer {safe_text(result.optimizer)}, seed {int(result.seed)}, fitness "
-        f"{_num(result.fitness)} ({cfg.simulation.objective}, {cfg.course.preset} course)",
+        f"{_num(course_fitness(result))} ({cfg.simulation.objective}, {cfg.course.preset} course)",
     ]
+    why = tuned_objective(result)
+    if why:
+        lines.append(f"tuned objective {_num(float(result.fitness))} ({why})")
+    return lines
 
 
 def ros2_parameters(result, node: str = "wall_follower", units: str = "m") -> str:
@@ -282,7 +303,9 @@ FITNESS = (
     "the error sensed at tick k (not delayed), for a run whose body (a disc of body_radius at the "
     "axle midpoint) never touches a wall and that travels at least min_progress x speed x "
     "steps x control_period along the followed wall; penalties otherwise (wfjax.sim.rollout). "
-    "provenance.fitness is in wfjax's cm (provenance.fitness_unit) whatever the file's units"
+    "provenance.fitness is in wfjax's cm (provenance.fitness_unit) whatever the file's units; "
+    "where the tune scored another objective (a robust aggregate, the requirements' penalty) it "
+    "is provenance.tuned_fitness, and provenance.fitness is still this course's"
 )
 
 
@@ -298,8 +321,13 @@ def controller_json(result, units: str = "m") -> str:
             "config_sha256": config_digest(result.config),
             "optimizer": safe_text(result.optimizer),
             "seed": int(result.seed),
-            "fitness": float(result.fitness),
+            "fitness": course_fitness(result),
             "fitness_unit": FITNESS_UNITS[result.config.simulation.objective],
+            **(
+                {"tuned_fitness": float(result.fitness), "tuned_objective": tuned_objective(result)}
+                if tuned_objective(result)
+                else {}
+            ),
         },
         "controller": values,
         "course": scoring,
