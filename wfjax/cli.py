@@ -1,8 +1,13 @@
-"""The ``wfjax`` command line: ``tune``, ``compare``, ``reproduce``, ``simulate``, ``export``
-and ``study``.
+"""The ``wfjax`` command line: ``tune``, ``compare``, ``reproduce``, ``simulate``, ``export``,
+``validate`` and ``study``.
 
 Bad input exits with status 2 and one line on stderr naming the problem; no traceback.
 Results are never overwritten without ``--force``, and every file is written whole.
+
+Its size (about 600 lines) is the eight commands and their parser; they stay in one module
+because they share the output-folder transaction, the deferred signals (``_Interrupts``) and
+the one-line errors. What they print is ``wfjax.report.text``; what they run lives in the
+API, ``wfjax.study``, ``wfjax.validate`` and ``wfjax.export``.
 """
 
 from __future__ import annotations

@@ -1,6 +1,10 @@
 """Studies: a grid of configurations times seeds, run unattended, resumable, on one or many
 processes.
 
+(One module of about 550 lines: the study file's grammar, its expansion into batches, the
+table with its resume, and the distributed run are one concept whose parts share the table's
+columns; the report on a finished table is ``wfjax.report.study``.)
+
 A study file (TOML) holds a base configuration, axes (dotted field names and their values)
 and seeds; every combination of axis values runs for every seed, one colony each::
 

@@ -1,5 +1,8 @@
 """A tuned result checked in an independent rigid-body engine: MuJoCo (extra ``mujoco``).
 
+(About 500 lines, one check: the MJCF builder, the servo calibration, the sanity runs, the
+drive of the exported law and the report all read the same exported file and nothing else.)
+
 ``validate(result)`` builds an MJCF of the result's robot and course from its exported JSON
 (``wfjax.export.controller_json``, SI units) alone, none of wfjax's model:
 

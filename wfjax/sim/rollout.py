@@ -18,6 +18,10 @@ effort`` (the paper's eq. 18 alone when ``effort_weight`` = 0). ``rmse`` takes t
 root of the whole. Losing the wall (every ray misses) reads ``max_range`` and so costs
 ``c(max_range - setpoint)``.
 Invalid gains (NaN, inf) score the worst fitness; no NaN leaves.
+
+(About 470 lines: one robot's carry, plant, step and summary, which share one closure over
+the scenario's ``SimParams`` (``_parts``); how a batch of robots is laid out for the CPU is
+``wfjax.sim.layout``.)
 """
 
 from __future__ import annotations
