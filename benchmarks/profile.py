@@ -217,7 +217,7 @@ def main(argv=None):
     if args.kernels:
         print(json.dumps(kernels(args.kernels)))
         return
-    from wfjax.devices import SMALL_LOOP_OPTION
+    from wfjax.xla import SMALL_LOOP_OPTION
 
     # XLA's default (1 KiB): the user's threshold wins over wfjax's
     unhoisted = {**os.environ, "XLA_FLAGS": f"--xla_backend_extra_options={SMALL_LOOP_OPTION}=1024"}
