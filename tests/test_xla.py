@@ -133,8 +133,10 @@ def test_threefry_unrolling_does_nothing_where_jax_internals_are_missing(monkeyp
 
 
 def test_backends_started_falls_back_to_not_started_without_jax_internals(monkeypatch):
+    import jax.numpy as jnp
     from jax._src import xla_bridge
 
-    assert xla.backends_started() is True  # the suite has computed by now
+    jnp.ones(1).block_until_ready()  # JAX has started in this process
+    assert xla.backends_started() is True
     monkeypatch.delattr(xla_bridge, "backends_are_initialized")
     assert xla.backends_started() is False
