@@ -311,7 +311,7 @@ def _check_many(configs) -> tuple[list[TuneConfig], Plan]:
                 )
         theirs = plan(c) if k else ours
         for name, a, b in zip(names, ours.stages, theirs.stages, strict=True):
-            if a.generations != b.generations or a.optimizer.structure != b.optimizer.structure:
+            if a.key != b.key:
                 raise ValueError(
                     f"configs[{k}].{name} differs from configs[0].{name} in structure (a size or a "
                     "choice, not a number): such colonies need separate programs"

@@ -313,6 +313,7 @@ def controller_json(result, units: str = "m") -> str:
     """The controller, its robot and its course as JSON, with the unit of every field."""
     values = controller(result, units)
     scoring = course(result, units)
+    why = tuned_objective(result)
     payload = {
         "format": "wfjax.Controller/2",
         "units": {"length": units, "time": "s", "angle": "rad"},
@@ -323,11 +324,7 @@ def controller_json(result, units: str = "m") -> str:
             "seed": int(result.seed),
             "fitness": course_fitness(result),
             "fitness_unit": FITNESS_UNITS[result.config.simulation.objective],
-            **(
-                {"tuned_fitness": float(result.fitness), "tuned_objective": tuned_objective(result)}
-                if tuned_objective(result)
-                else {}
-            ),
+            **({"tuned_fitness": float(result.fitness), "tuned_objective": why} if why else {}),
         },
         "controller": values,
         "course": scoring,

@@ -33,6 +33,12 @@ class Stage(NamedTuple):
         """``cfg`` as this stage sees it: ``optimizer`` the stage, ``generations`` its own."""
         return dataclasses.replace(cfg, optimizer=self.name, generations=self.generations)
 
+    @property
+    def key(self) -> tuple:
+        """The stage's part of ``Plan.key``: its name, generations and the structure its
+        factory recorded (``optimizers.base.factory``); an optimiser built otherwise is its own."""
+        return (self.name, self.generations, self.optimizer.structure or id(self.optimizer))
+
 
 class Plan(NamedTuple):
     """What a configuration's run is, resolved once.
@@ -53,11 +59,6 @@ class Plan(NamedTuple):
     unrolled_cast: bool
     history_length: int
     key: tuple
-
-
-def _structure(stage: Stage) -> tuple:
-    # a factory's key (optimizers.base.factory); an optimiser built otherwise is its own
-    return stage.optimizer.structure or (stage.name, id(stage.optimizer))
 
 
 def stage_generations(cfg) -> tuple[tuple[str, int], ...]:
@@ -86,5 +87,5 @@ def plan(cfg) -> Plan:
         uses_gradient=uses_gradient,
         unrolled_cast=not uses_gradient,
         history_length=sum(s.generations for s in stages),
-        key=rest + tuple((s.name, s.generations, _structure(s)) for s in stages),
+        key=rest + tuple(s.key for s in stages),
     )
