@@ -62,7 +62,7 @@ def per_robot(gains: np.ndarray, robots: int) -> np.ndarray:
         obj, (stacked, keys) = objective.from_config(held, batch=len(gains))
         run = jax.jit(
             lambda g: jax.lax.map(
-                lambda pk: sim.rollouts(g, pk[0], obj.static, pk[1]).fitness, (stacked, keys)
+                lambda pk: sim.rollouts(g, pk[0], obj.static, pk[1], obj.layout).fitness, (stacked, keys)
             )
         )
         return np.asarray(run(np.asarray(gains, np.float32)))

@@ -221,7 +221,7 @@ def test_blocks_keep_the_ray_cast_in_a_conditional_and_each_loop_is_one_function
         text(gains, *noisy),
     )
     # The plant keeps each small turn's cosine and sine in a conditional too (one per Gauss node
-    # and one for the step's turn: rollout._in_memory); only the blocks add the cast's.
+    # and one for the step's turn: Layout.kept); only the blocks add the cast's.
     conditionals = [program.count(" conditional(") for program in (small, blocked, with_noise)]
     assert conditionals == [conditionals[0], conditionals[0] + 1, conditionals[0]] and conditionals[0] >= 4
     for program, loops in ((small, 1), (blocked, 2), (with_noise, 2)):
@@ -239,7 +239,7 @@ def test_blocks_keep_the_ray_cast_in_a_conditional_and_each_loop_is_one_function
 )
 def test_the_optimisers_unrolled_cast_gives_the_bits_of_the_reduction(sim, n):
     # The optimisers' calls compile the ray cast unrolled in a batch of one block too
-    # (RolloutStatic.unrolled_cast), evaluate keeps the reduction: every field must agree.
+    # (Layout.unrolled_cast), evaluate keeps the reduction: every field must agree.
     cfg = with_sim(**sim)
     dtype = np.float64 if cfg.simulation.precision == "float64" else np.float32
     with objective.precision_scope(cfg):
@@ -249,8 +249,9 @@ def test_the_optimisers_unrolled_cast_gives_the_bits_of_the_reduction(sim, n):
             gains[n // 2] = np.nan
         runs, conditionals = {}, {}
         for unrolled in (False, True):
-            s = static._replace(unrolled_cast=unrolled)
-            compiled = jax.jit(lambda g, p, s=s: wfjax.sim.rollouts(g, p, s)).lower(gains, params).compile()
+            layout = wfjax.sim.layout.choose(unrolled_cast=unrolled)
+            run = lambda g, p, lay=layout: wfjax.sim.rollouts(g, p, static, None, lay)  # noqa: E731
+            compiled = jax.jit(run).lower(gains, params).compile()
             conditionals[unrolled] = compiled.as_text().count(" conditional(")
             runs[unrolled] = compiled(gains, params)
     assert conditionals[True] == conditionals[False] + 1  # the switch takes effect: the cast's
@@ -259,12 +260,34 @@ def test_the_optimisers_unrolled_cast_gives_the_bits_of_the_reduction(sim, n):
 
 def test_tune_unrolls_the_cast_unless_its_optimiser_uses_the_gradient():
     obj, _ = objective.from_config(DEFAULT, unrolled_cast=True)
-    assert obj.static.unrolled_cast and not objective.from_config(DEFAULT)[0].static.unrolled_cast
+    assert obj.layout.unrolled_cast and not objective.from_config(DEFAULT)[0].layout.unrolled_cast
     robust = dataclasses.replace(DEFAULT, robust=dataclasses.replace(DEFAULT.robust, samples=2))
-    assert objective.from_config(robust, unrolled_cast=True)[0].static.unrolled_cast
+    assert objective.from_config(robust, unrolled_cast=True)[0].layout.unrolled_cast
     # gradients at an exact tie of two walls differ between the two forms: not for adam
     assert wfjax.plan.plan(DEFAULT).unrolled_cast
     assert not wfjax.plan.plan(dataclasses.replace(DEFAULT, optimizer="aca+adam")).unrolled_cast
+
+
+def test_the_layout_is_chosen_once_and_the_physics_reads_no_backend(monkeypatch):
+    # wfjax.sim.layout.choose reads the backend when an objective is built; tracing the
+    # rollouts with a given Layout must not read it again (the model is apart from its layout).
+    params, static = wfjax.sim.sim_params(DEFAULT)
+    layout = wfjax.sim.layout.choose(unrolled_cast=True)
+    assert layout == wfjax.sim.Layout(cpu=True, unrolled_cast=True)  # the suite runs on a CPU
+    gains = np.random.default_rng(4).uniform(0.0, 1.0, (20, 3)).astype(np.float32)
+    want = jax.jit(lambda g, p: wfjax.sim.rollouts(g, p, static, None, layout))(gains, params)
+
+    def unread():
+        raise AssertionError("the backend was read at trace time")
+
+    monkeypatch.setattr(jax, "default_backend", unread)
+    got = jax.jit(lambda g, p: wfjax.sim.rollouts(g, p, static, None, layout))(gains, params)
+    single = jax.jit(jax.vmap(lambda g, p: wfjax.sim.rollout(g, p, static, layout=layout), (0, None)))
+    chex.assert_trees_all_equal(got, want)
+    chex.assert_trees_all_equal(single(gains, params), want)  # each robot alone: the same bits
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert wfjax.sim.layout.choose(unrolled_cast=True) == wfjax.sim.Layout()  # plain off the CPU
+    assert wfjax.sim.Layout().kept(0, np.cos) is np.cos  # the plain layout leaves fn as it is
 
 
 def test_blocks_are_for_the_cpu_only(monkeypatch):

@@ -88,7 +88,7 @@ def summarize(gains, cfg: TuneConfig, key=None):
     """
 
     def compute(obj, args, batch):
-        return objective.compiled_summaries(batch, args[0], obj.static, args[1])
+        return objective.compiled_summaries(batch, args[0], obj.static, args[1], obj.layout)
 
     out = _score(cfg, gains, key, compute, nominal=True)
     chex.assert_rank(out.fitness, 1)
@@ -169,7 +169,7 @@ def simulate(gains, cfg: TuneConfig | None = None, key=None) -> Trajectory:
     def compute(obj, args, batch):
         if batch.shape[0] != 1:
             raise ValueError(f"gains has shape {tuple(batch.shape)}: simulate takes one gain set (3,)")
-        return objective.trace(batch[0], args[0], obj.static, args[1])
+        return objective.trace(batch[0], args[0], obj.static, args[1], obj.layout)
 
     summary, trace = _score(cfg, gains, key, compute, nominal=True)
     return Trajectory(

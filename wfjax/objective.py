@@ -45,6 +45,7 @@ class Objective(NamedTuple):
     Attributes:
         kind: ``nominal``, ``robust`` or ``user``.
         static: the rollout's RolloutStatic (nominal, robust).
+        layout: how its rollouts are computed (``wfjax.sim.layout.choose``; nominal, robust).
         aggregate, cvar_alpha: how scenarios are combined (robust).
         fn: the user's batched function (user).
         devices: how many devices the args are placed on and the candidates split over
@@ -58,6 +59,7 @@ class Objective(NamedTuple):
 
     kind: str
     static: sim.RolloutStatic | None = None
+    layout: sim.Layout = sim.Layout()
     aggregate: str = "mean"
     cvar_alpha: float = 0.2
     fn: Callable | None = None
@@ -86,7 +88,7 @@ class Objective(NamedTuple):
             return self.fn(gains)
         if self.kind == "nominal":
             params, key = args
-            return sim.rollouts(gains, params, self.static, key).fitness
+            return sim.rollouts(gains, params, self.static, key, self.layout).fitness
         stacked, keys = args
         # One scenario at a time (lax.map), not vmapped: each scenario then runs the very
         # program of a nominal call, so its result does not depend on the scenario count or
@@ -94,7 +96,7 @@ class Objective(NamedTuple):
         # rounded differently; a robot that grazes a corner turns a last-bit difference into
         # a different path).
         per_scenario = jax.lax.map(
-            lambda pk: sim.rollouts(gains, pk[0], self.static, pk[1]).fitness, (stacked, keys)
+            lambda pk: sim.rollouts(gains, pk[0], self.static, pk[1], self.layout).fitness, (stacked, keys)
         )
         return robust.aggregate(per_scenario, self.aggregate, self.cvar_alpha)
 
@@ -109,13 +111,14 @@ class Objective(NamedTuple):
         return value, jnp.where(jnp.isfinite(grad), grad, 0.0)
 
 
-def summaries(gains, params, static, key) -> sim.Summary:
-    """Nominal per-candidate Summary of a (N, 3) batch, sharded like ``Objective.fitness``."""
+def summaries(gains, params, static, key, layout=None) -> sim.Summary:
+    """Nominal per-candidate Summary of a (N, 3) batch, sharded like ``Objective.fitness``
+    (``layout``: default ``sim.layout.choose()``)."""
     n = gains.shape[0]
     count = devices.batch_devices(n)
     padded = devices.pad_candidates(gains, devices.padded_size(n, count))
     out = devices.map_candidates(
-        lambda g, a: sim.rollouts(g, a[0], static, a[1]), padded, (params, key), count
+        lambda g, a: sim.rollouts(g, a[0], static, a[1], layout), padded, (params, key), count
     )
     return jax.tree_util.tree_map(lambda a: a[:n], out)
 
@@ -178,7 +181,7 @@ def nominal(cfg, key=None, batch: int | None = None, unrolled_cast: bool = False
     (``wfjax.devices.batch_devices``; default: all).
 
     ``unrolled_cast``: the rollouts' ray cast unrolled pair by pair in every batch
-    (``RolloutStatic.unrolled_cast``; larger batches, in blocks, always unroll it). In a batch
+    (``sim.Layout.unrolled_cast``; larger batches, in blocks, always unroll it). In a batch
     of one block per device it runs each step faster (a generation of the default 50
     candidates about 0.6x as long, its rollouts) and compiles about 0.1-0.2 s longer: the
     optimisers' calls take it (``tune``); ``evaluate`` and a result's final summaries keep the
@@ -200,8 +203,9 @@ def nominal(cfg, key=None, batch: int | None = None, unrolled_cast: bool = False
     if key is None:
         x64 = jax.config.jax_enable_x64
         key = _default_key(cfg.sensor.noise_seed, x64, devices.device_count(), count)
-    static = static._replace(unrolled_cast=unrolled_cast)
-    return Objective("nominal", static, devices=count, requirements=_requirements(cfg)), (params, key)
+    layout = sim.layout.choose(unrolled_cast)
+    objective = Objective("nominal", static, layout, devices=count, requirements=_requirements(cfg))
+    return objective, (params, key)
 
 
 def _requirements(cfg) -> tuple | None:
@@ -222,9 +226,11 @@ def from_config(
         return nominal(cfg, key, batch, unrolled_cast)
     count = devices.batch_devices(batch)
     stacked, static, keys = _robust_args(cfg, count)
-    static = static._replace(unrolled_cast=unrolled_cast)
     aggregate, alpha = cfg.robust.aggregate, float(cfg.robust.cvar_alpha)
-    objective = Objective("robust", static, aggregate, alpha, devices=count, requirements=_requirements(cfg))
+    layout = sim.layout.choose(unrolled_cast)
+    objective = Objective(
+        "robust", static, layout, aggregate, alpha, devices=count, requirements=_requirements(cfg)
+    )
     return objective, (stacked, keys)
 
 
@@ -268,19 +274,21 @@ def _one_shot(fn, static_argnames: tuple):
     return jax.jit(fn, static_argnames=static_argnames, compiler_options=xla.one_shot_options())
 
 
-def compiled_summaries(gains, params, static, key) -> sim.Summary:
+def compiled_summaries(gains, params, static, key, layout=None) -> sim.Summary:
     """Compiled ``summaries`` (with ``wfjax.xla.one_shot_options``)."""
-    return _one_shot(summaries, ("static",))(gains, params, static, key)
+    layout = sim.layout.choose() if layout is None else layout
+    return _one_shot(summaries, ("static", "layout"))(gains, params, static, key, layout)
 
 
-@functools.partial(jax.jit, static_argnames=("static",))
-def trace(gains, params, static, key):
+@functools.partial(jax.jit, static_argnames=("static", "layout"))
+def trace(gains, params, static, key, layout=None):
     """Compiled trajectory path of one (3,) gain set: (Summary, Trace).
 
     The robot runs as a batch of ``sim.LANES`` copies, as the scoring calls run it: XLA's
     scalar code for one unbatched robot rounds differently in the last bit (in the compiled
     loop of ``wfjax.xla.SMALL_LOOP_BYTES``, and with ``wfjax.xla.one_shot_options``), which a
-    corner can turn into another path."""
+    corner can turn into another path. ``layout``: default ``sim.layout.choose()``."""
+    layout = sim.layout.choose() if layout is None else layout
     copies = jnp.broadcast_to(gains, (sim.LANES, *jnp.shape(gains)))
-    summary, path = jax.vmap(lambda g: sim.rollout(g, params, static, key, record=True))(copies)
+    summary, path = jax.vmap(lambda g: sim.rollout(g, params, static, key, True, layout))(copies)
     return jax.tree_util.tree_map(lambda a: a[0], (summary, path))

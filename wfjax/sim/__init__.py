@@ -6,8 +6,8 @@ params, static, key)`` runs one robot as a single ``lax.scan`` and returns its `
 (or also its per-step ``Trace``). Modules: ``course`` (walls, presets), ``sensor`` (ray
 casting), ``robot`` (differential drive), ``controller`` (PID), ``rollout`` (the loop),
 ``layout`` (how ``rollouts`` arranges a batch for XLA's CPU: lanes, blocks, the unrolled
-cast; no result depends on it), ``params`` (SimParams from a configuration), ``config`` (their
-configuration sections),
+cast, chosen as a ``Layout``; no result depends on it), ``params`` (SimParams from a
+configuration), ``config`` (their configuration sections),
 ``occupancy`` (courses from ROS occupancy maps; NumPy and scikit-image, host side only).
 
 Example::
@@ -17,11 +17,12 @@ Example::
 """
 
 from wfjax.sim.layout import LANES, rollouts
-from wfjax.sim.params import RolloutStatic, SimParams, plant_substeps, sim_params, wall_arrays
+from wfjax.sim.params import Layout, RolloutStatic, SimParams, plant_substeps, sim_params, wall_arrays
 from wfjax.sim.rollout import Summary, Trace, rollout, worst_fitness
 
 __all__ = [
     "LANES",
+    "Layout",
     "RolloutStatic",
     "SimParams",
     "Summary",

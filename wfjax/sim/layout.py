@@ -6,6 +6,10 @@ vectors of ``LANES`` candidates, blocks of at most ``SEQUENTIAL_BYTES`` per carr
 one after another, and the ray cast unrolled pair by pair over the batch in an always-taken
 conditional (whose result XLA keeps in memory). A GPU gets the batch whole. Every choice is
 tested bit for bit against the plain ``vmap(rollout)`` (tests/test_rollout.py).
+
+The choice is a ``Layout`` (``wfjax.sim.params``), made once by ``choose`` when an objective is
+built (``wfjax.objective``) from the backend and the plan's ``unrolled_cast``; the physics sees
+it only through ``Layout.kept``.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from wfjax.sim.params import RolloutStatic, SimParams
+from wfjax.sim.params import Layout, RolloutStatic, SimParams
 from wfjax.sim.rollout import Summary, _heading_cs, _parts
 
 # XLA's CPU runtime runs the kernels of a loop body one after another only when every buffer
@@ -36,6 +40,13 @@ UNROLLED_PAIRS = 64
 LANES = 8
 
 
+def choose(unrolled_cast: bool = False) -> Layout:
+    """The layout for the backend JAX runs on (read here, in Python, once per objective): the
+    CPU one there, else the plain one. ``unrolled_cast``: ``Layout.unrolled_cast`` (on a CPU)."""
+    cpu = jax.default_backend() == "cpu"  # a GPU would read each conditional's predicate back
+    return Layout(cpu=cpu, unrolled_cast=cpu and unrolled_cast)
+
+
 def block_size(n: int, dtype) -> int:
     """Candidates per block of a batch of ``n`` (``rollouts``), a multiple of ``LANES``: ``n``
     rounded up to one while one carried value of them fits ``SEQUENTIAL_BYTES`` (128 in
@@ -46,7 +57,7 @@ def block_size(n: int, dtype) -> int:
     return -(-per_block // LANES) * LANES
 
 
-def rollouts(gains, p: SimParams, static: RolloutStatic, key=None) -> Summary:
+def rollouts(gains, p: SimParams, static: RolloutStatic, key=None, layout: Layout | None = None) -> Summary:
     """``vmap(rollout)`` of (N, 3) gains: the Summary of each, (N,) arrays.
 
     The same arithmetic, with the scan outside and the vmap inside it: the step is traced
@@ -61,53 +72,49 @@ def rollouts(gains, p: SimParams, static: RolloutStatic, key=None) -> Summary:
     small course compute the ray cast once per step over the
     candidates (``sensor.nearest_hit_unrolled`` in a ``lax.cond``, whose result XLA keeps in
     memory instead of recomputing it in each consumer); so does a batch of one block with
-    ``static.unrolled_cast`` (the optimisers' calls). XLA compiles each rollout loop as one
+    ``layout.unrolled_cast`` (the optimisers' calls). XLA compiles each rollout loop as one
     function (``wfjax.xla.SMALL_LOOP_BYTES``). Results are the same bit for bit whatever
-    the batch (tests/test_rollout.py); gradients too, but where two walls give a ray exactly
-    the same range, which the two forms of the minimum share out differently.
+    the batch and the layout (tests/test_rollout.py); gradients too, but where two walls give
+    a ray exactly the same range, which the two forms of the minimum share out differently.
+    ``layout``: default ``choose()``.
     """
     n = gains.shape[0]
+    layout = choose() if layout is None else layout
     # The blocks serve XLA's CPU runtime; a GPU wants the whole batch at once.
-    if jax.default_backend() != "cpu":
-        return _rollouts(gains, p, static, key, unrolled=False)
+    if not layout.cpu:
+        return _rollouts(gains, p, static, key, layout, unrolled=False)
     block = block_size(n, p.dt.dtype)
     blocks = -(-n // block)
     padded = jnp.concatenate([gains, jnp.broadcast_to(gains[-1:], (blocks * block - n, 3))])
     unrolled = not static.noisy and p.ray_angles.shape[0] * p.wall_start.shape[0] <= UNROLLED_PAIRS
     if blocks == 1:
-        out = _rollouts(padded, p, static, key, unrolled=unrolled and static.unrolled_cast)
+        out = _rollouts(padded, p, static, key, layout, unrolled=unrolled and layout.unrolled_cast)
     else:
-        out = jax.lax.map(lambda g: _rollouts(g, p, static, key, unrolled), padded.reshape(blocks, block, 3))
+        run = lambda g: _rollouts(g, p, static, key, layout, unrolled)  # noqa: E731
+        out = jax.lax.map(run, padded.reshape(blocks, block, 3))
     return jax.tree_util.tree_map(lambda a: a.reshape(blocks * block)[:n], out)
 
 
-def _rollouts(gains, p: SimParams, static: RolloutStatic, key, unrolled: bool) -> Summary:
-    init, step, finish, nearest_range = _parts(p, static, key, False)
-    gains, valid, carry0 = jax.vmap(init)(gains)
+def _rollouts(gains, p: SimParams, static: RolloutStatic, key, layout: Layout, unrolled: bool) -> Summary:
+    parts = _parts(p, static, key, False, layout)
+    gains, valid, carry0 = jax.vmap(parts.init)(gains)
     # The gains as three (N,) columns and the step count in the carry: an (N, 3) array or
     # the scanned (steps,) indices would be buffers past SEQUENTIAL_BYTES in every step.
     columns = (gains[:, 0], gains[:, 1], gains[:, 2])
-    batched_step = jax.vmap(step, in_axes=(0, 0, None, 0 if unrolled else None))
+    batched_step = jax.vmap(parts.step, in_axes=(0, 0, None, 0))
 
     def body(state, _):
         carry, t = state
-        sensed = None
         if unrolled:
-            # The shortest range pair by pair over the whole batch, in a conditional (always
-            # taken) whose result XLA keeps in memory instead of recomputing it in each
-            # consumer; outside the vmap, so that JAX traces it once and need not batch it.
-            cos_heading, sin_heading = _heading_cs(carry, static)
-            sensed = jax.lax.cond(
-                t >= 0,
-                nearest_range,
-                lambda x, *_: jnp.broadcast_to(p.max_range, x.shape),
-                carry.x,
-                carry.y,
-                cos_heading,
-                sin_heading,
-            )
-        carry, _ = batched_step(columns, carry, t, sensed)
+            # The shortest range pair by pair over the whole batch, kept in memory instead of
+            # recomputed in each consumer; outside the vmap, so that JAX traces it once and
+            # need not batch it.
+            shortest = layout.kept(t, parts.nearest_range)(carry.x, carry.y, *_heading_cs(carry, static))
+            observation = (None, shortest)
+        else:
+            observation = jax.vmap(parts.observe, in_axes=(0, None))(carry, t)
+        carry, _ = batched_step(columns, carry, t, observation)
         return (carry, t + 1), None
 
     (final, _), _ = jax.lax.scan(body, (carry0, jnp.zeros((), jnp.int32)), None, length=static.steps)
-    return jax.vmap(finish)(valid, final)
+    return jax.vmap(parts.finish)(valid, final)

@@ -83,9 +83,6 @@ class RolloutStatic(NamedTuple):
     # exact with lag, and no sub-step can turn more than robot.SMALL_TURN: the heading's cosine
     # and sine are carried and rotated by each sub-step's turn (no trig per step)
     small_turns: bool = False
-    # the ray cast unrolled in a batch of one block too (``sim.rollouts``): faster per step, a
-    # little longer to compile; the optimisers' calls (``objective.nominal``)
-    unrolled_cast: bool = False
     # controller.latency in control periods: the PID acts on the error sensed this many ticks earlier
     delay: int = 0
     # sensor.origin is not the axle midpoint: the rays start at the rotated offset
@@ -94,6 +91,45 @@ class RolloutStatic(NamedTuple):
     mismatched: bool = False
     # robust scenarios with different latencies: each acts on its own slot of the buffer
     varied_delay: bool = False
+
+
+class Layout(NamedTuple):
+    """How rollouts are computed for a backend (static under jit): it changes how, never what,
+    the step computes (tests/test_rollout.py compares the bits). ``wfjax.sim.layout.choose``
+    picks it once per objective; the default is the plain program.
+
+    Attributes:
+        cpu: laid out for XLA's CPU backend (``wfjax.sim.layout.rollouts``): a batch padded to
+            whole vectors of ``LANES`` candidates and run in blocks, and the values that several
+            fused loops read computed once and kept in memory (``kept``). False: the batch whole,
+            every value where XLA puts it, as a GPU wants it.
+        unrolled_cast: with ``cpu``, a batch of one block also casts its rays pair by pair over
+            the batch (larger batches always do): faster per step, a little longer to compile;
+            the optimisers' calls (``wfjax.plan.Plan.unrolled_cast``).
+    """
+
+    cpu: bool = False
+    unrolled_cast: bool = False
+
+    def kept(self, t, fn):
+        """``fn`` computed so that XLA keeps its results in memory, in a step whose index ``t``
+        (a traced integer, so ``t >= 0`` is a traced True) is known; ``fn`` itself unless ``cpu``.
+
+        XLA's CPU backend keeps a conditional's results in memory; without one, each fused loop
+        that reads a value recomputes it (the Gauss nodes' cosines and sines were computed
+        twice per step, once for the new x and once for the new y). The same operations, so
+        the same bits; the fallback branch never runs. (``lax.optimization_barrier`` keeps them
+        too, but stopped XLA's loop optimisations: 3x slower per generation, JAX 0.10.2.)
+        """
+        if not self.cpu:
+            return fn
+
+        def in_memory(*operands):
+            shapes = jax.eval_shape(fn, *operands)
+            fallback = lambda *_: jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)  # noqa: E731
+            return jax.lax.cond(t >= 0, fn, fallback, *operands)
+
+        return in_memory
 
 
 def sim_params(cfg, dtype=jnp.float32) -> tuple[SimParams, RolloutStatic]:

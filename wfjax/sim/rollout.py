@@ -19,9 +19,10 @@ root of the whole. Losing the wall (every ray misses) reads ``max_range`` and so
 ``c(max_range - setpoint)``.
 Invalid gains (NaN, inf) score the worst fitness; no NaN leaves.
 
-(About 470 lines: one robot's carry, plant, step and summary, which share one closure over
-the scenario's ``SimParams`` (``_parts``); how a batch of robots is laid out for the CPU is
-``wfjax.sim.layout``.)
+(About 480 lines: one robot's carry, plant, observation, step and summary, which share one
+closure over the scenario's ``SimParams`` (``_parts``); how a batch of robots is laid out for
+the CPU is ``wfjax.sim.layout``, which reaches the physics in one place: the ``Layout`` given
+to ``_parts``, whose ``kept`` computes the plant's small-turn trigonometry.)
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ import jax.numpy as jnp
 from wfjax.sim import controller as _controller
 from wfjax.sim import robot as _robot
 from wfjax.sim import sensor as _sensor
-from wfjax.sim.params import RolloutStatic, SimParams
+from wfjax.sim.params import Layout, RolloutStatic, SimParams
 
 
 class Summary(NamedTuple):
@@ -74,6 +75,8 @@ class Summary(NamedTuple):
 STRAIGHT_CLEARANCE = 40.0
 # A turn command within this fraction of output_limit counts as on the clamp.
 CLAMP_TOLERANCE = 1e-6
+# The default Layout of ``rollout``: the plain program (``wfjax.sim.layout.choose`` picks another)
+PLAIN = Layout()
 
 
 class Trace(NamedTuple):
@@ -160,22 +163,9 @@ def _unwrap(delta, loop_length):
     return jnp.where(loop_length > 0, wrapped, delta)
 
 
-def _in_memory(always, fn, *operands):
-    """``fn(*operands)`` in a conditional on ``always``, a traced scalar that is always True.
-
-    XLA's CPU backend keeps a conditional's results in memory; without one, each fused loop
-    that reads a value recomputes it (the Gauss nodes' cosines and sines were computed twice
-    per step, once for the new x and once for the new y). The same operations, so the same
-    bits; the fallback branch never runs.
-    """
-    shapes = jax.eval_shape(fn, *operands)
-    fallback = lambda *_: jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)  # noqa: E731
-    return jax.lax.cond(always, fn, fallback, *operands)
-
-
 def _plant(
     x, y, theta, cos_theta, sin_theta, wheels, command, alive, p: SimParams, static: RolloutStatic,
-    always=None,
+    turn_cos_sin=_robot.small_angle_cos_sin,
 ):  # fmt: skip
     """The plant over one control period with the ``command`` held (zero-order hold): wheel
     speeds (right, left) with ``static.lag``, else the (speed, omega) of ideal wheels.
@@ -186,8 +176,8 @@ def _plant(
     heading, Gauss-Legendre position), or with ``euler`` a forward-Euler step at the sub-step's
     mean body velocity. A sub-step whose end pose touches a wall stops the robot there (the
     next control step records the collision), so no wall is passed through. A robot that is
-    not ``alive`` does not move. ``always``: a traced True (``_in_memory``), given on a CPU,
-    where each small turn's cosine and sine is then computed once per sub-step.
+    not ``alive`` does not move. ``turn_cos_sin``: the cosine and sine of a sub-step's small
+    turn (``robot.small_angle_cos_sin``, or the same computed as ``Layout.kept``).
 
     Returns:
         (x, y, theta, (cos theta, sin theta) (kept up to date only with ``static.small_turns``),
@@ -195,9 +185,6 @@ def _plant(
     """
     h = p.dt / static.substeps
     advance = _robot.arc_step if static.integrator == "exact" else _robot.euler_step_cs
-    turn_cos_sin = _robot.small_angle_cos_sin
-    if always is not None:
-        turn_cos_sin = lambda turn: _in_memory(always, _robot.small_angle_cos_sin, turn)  # noqa: E731
 
     def real(right, left):  # wheel speeds (rad/s) as the real wheels' radii turn them into travel
         if not static.mismatched:
@@ -255,7 +242,9 @@ def _plant(
     return x, y, theta, (cos_theta, sin_theta), wheels, (omega + jnp.sum(omegas)) / static.substeps
 
 
-def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool = False):
+def rollout(
+    gains, p: SimParams, static: RolloutStatic, key=None, record: bool = False, layout: Layout = PLAIN
+):
     """Simulate one robot with PID ``gains`` (3,) (Kp, Ki, Kd).
 
     Args:
@@ -263,14 +252,17 @@ def rollout(gains, p: SimParams, static: RolloutStatic, key=None, record: bool =
         p: SimParams of the scenario. static: RolloutStatic.
         key: PRNG key for sensor noise (used only when ``static.noisy``).
         record: also return the per-step Trace.
+        layout: how XLA computes it (``wfjax.sim.layout.choose``); the same result either way.
 
     Returns:
         Summary, or (Summary, Trace) when ``record``.
     """
-    init, step, finish, _ = _parts(p, static, key, record)
-    gains, valid, carry0 = init(gains)
-    final, trace = jax.lax.scan(lambda c, t: step(gains, c, t), carry0, jnp.arange(static.steps))
-    summary = finish(valid, final)
+    parts = _parts(p, static, key, record, layout)
+    gains, valid, carry0 = parts.init(gains)
+    final, trace = jax.lax.scan(
+        lambda c, t: parts.step(gains, c, t, parts.observe(c, t)), carry0, jnp.arange(static.steps)
+    )
+    summary = parts.finish(valid, final)
     return (summary, trace) if record else summary
 
 
@@ -281,14 +273,29 @@ def _heading_cs(carry: _Carry, static: RolloutStatic):
     return jnp.cos(carry.theta), jnp.sin(carry.theta)
 
 
-def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
-    """The rollout as ``init(gains) -> (gains, valid, carry)``, ``step(gains, carry, t,
-    sensed=None) -> (carry, Trace or None)`` and ``finish(valid, carry) -> Summary``, each of
-    one robot, and ``nearest_range(x, y, cos_heading, sin_heading)``, the shortest range over
-    all rays by ``sensor.nearest_hit_unrolled``, elementwise over arrays of robots. ``sensed``:
-    the step's shortest range when the caller computed it so (no noise, no trace)."""
+class _Parts(NamedTuple):
+    """One robot's rollout in pieces (``_parts``), for ``rollout`` and ``layout.rollouts``.
+
+    Attributes:
+        init: ``gains -> (gains, valid, carry)``; invalid gains (NaN, inf) run as zeros.
+        observe: ``(carry, t) -> (ranges (num_rays,), shortest ())``, cm: what the sensor reads.
+        step: ``(gains, carry, t, (ranges, shortest)) -> (carry, Trace or None)``: the PID acts
+            on ``shortest`` (``ranges`` is only recorded; None when not recording).
+        finish: ``(valid, carry) -> Summary``.
+        nearest_range: ``(x, y, cos_heading, sin_heading) -> shortest``, ``observe``'s shortest
+            range by ``sensor.nearest_hit_unrolled``, elementwise over arrays of robots (no noise).
+    """
+
+    init: object
+    observe: object
+    step: object
+    finish: object
+    nearest_range: object
+
+
+def _parts(p: SimParams, static: RolloutStatic, key, record: bool, layout: Layout) -> _Parts:
+    """The rollout of one robot in the scenario ``p`` as ``_Parts``, sharing its constants."""
     dtype = p.dt.dtype
-    on_cpu = jax.default_backend() == "cpu"  # a GPU would read each conditional's predicate back
     c_worst = worst_step_cost(p, static)
     crash_cost = p.crash_weight * c_worst
     x0, y0, theta0 = p.start[0], p.start[1], p.start[2]
@@ -358,7 +365,12 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
         valid = jnp.all(jnp.isfinite(gains))
         return jnp.where(valid, gains, 0.0), valid, carry0
 
-    def step(gains, carry: _Carry, t, sensed=None):
+    def observe(carry: _Carry, t):
+        ranges = sense(carry.x, carry.y, *_heading_cs(carry, static), t)
+        return ranges, jnp.min(ranges)
+
+    def step(gains, carry: _Carry, t, observation):
+        ranges, shortest = observation
         distance_sq, along = _sensor.wall_distances_squared(
             carry.x, carry.y, p.wall_start, p.wall_vec, p.wall_inv_len2
         )
@@ -372,12 +384,7 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
         advance = jnp.clip(_unwrap(arc - carry.arc, p.loop_length), -chord, chord)
         progress = carry.progress + jnp.where(alive, advance, 0.0)
         cos_heading, sin_heading = _heading_cs(carry, static)
-        if sensed is not None:
-            ranges = None
-            error = sensed - p.setpoint
-        else:
-            ranges = sense(carry.x, carry.y, cos_heading, sin_heading, t)
-            error = jnp.min(ranges) - p.setpoint
+        error = shortest - p.setpoint
         if static.delay:  # the controller acts on the error sensed static.delay ticks ago
             acted, delayed = carry.delayed[0], (*carry.delayed[1:], error)
             if static.varied_delay:  # or fewer: delay - delay_skip ticks ago
@@ -406,7 +413,7 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
             command = _robot.saturate(p.speed, -u, p.wheel_base, p.wheel_radius, p.max_wheel_speed)
         x, y, theta, heading_cs, wheels, omega = _plant(
             carry.x, carry.y, carry.theta, cos_heading, sin_heading, carry.wheels, command, alive, p, static,
-            (t >= 0) if on_cpu else None,
+            layout.kept(t, _robot.small_angle_cos_sin),
         )  # fmt: skip
         time = t.astype(dtype) * p.dt
         error_cost = _step_cost(static.objective, error, time)
@@ -471,4 +478,4 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool):
             heading_rms=jnp.sqrt(final.heading_sq / jnp.maximum(final.straight_steps, 1.0)),
         )
 
-    return init, step, finish, nearest_range
+    return _Parts(init, observe, step, finish, nearest_range)
