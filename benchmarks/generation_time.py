@@ -463,7 +463,7 @@ def main(argv=None):
     ga_cfg = dataclasses.replace(cfg, optimizer="ga")
     out["ga_compile_s"] = wfjax.tune(dataclasses.replace(ga_cfg, generations=1)).timing.compile_s
     out["ga_ms_per_generation"], _ = wfjax_generation_ms(ga_cfg, repeats)
-    # The peers implement the first round's model (forward Euler, ideal wheels, plain MSE):
+    # The peers implement the Euler model (forward Euler, ideal wheels, plain MSE):
     # wfjax is timed on it too, so that the peers are compared on the same simulation.
     peer_cfg = peers.peer_model(cfg)
     out["aca_ms_per_generation_peer_model"], _ = wfjax_generation_ms(peer_cfg, repeats)

@@ -3,7 +3,7 @@
     python benchmarks/landscape.py [--quick] [--seeds N] [--config F] [--json PATH]
 
 For each model (``exact``: the default sampled-data loop, exact arcs and motor lag; ``euler``:
-the first round's forward-Euler step with ideal wheels) the default ``tune`` runs over seeds
+forward Euler with ideal wheels, the paper's eq. 2) the default ``tune`` runs over seeds
 0..N-1 (one program) and its tuned gains are checked:
 
 - step convergence: |fitness with the plant integrated on a 4x finer grid (control period kept)
@@ -44,7 +44,7 @@ TARGETS = {
 
 
 def models(base: wfjax.TuneConfig) -> dict:
-    """{name: TuneConfig}: the default model and the first round's Euler model."""
+    """{name: TuneConfig}: the default model and the Euler model."""
     euler = dataclasses.replace(
         base,
         robot=dataclasses.replace(base.robot, motor_tau=0.0),

@@ -19,17 +19,17 @@ from wfjax.sim import wall_arrays
 
 
 def peer_model(cfg):
-    """``cfg`` with the model the scalar peers implement: the first round's forward-Euler step,
+    """``cfg`` with the model the scalar peers implement: the Euler model's forward-Euler step,
     ideal wheels and the plain objective (no turn effort)."""
-    from wfjax.report.reproduce import first_round_model
+    from wfjax.report.reproduce import euler_model
 
-    return first_round_model(cfg)
+    return euler_model(cfg)
 
 
 def flat_params(cfg, dtype=np.float64) -> dict:
     """Everything the peers need from a TuneConfig, as NumPy arrays and floats."""
     if cfg != peer_model(cfg):
-        raise ValueError("the peers implement the first round's model only: use peer_model(cfg)")
+        raise ValueError("the peers implement the Euler model only: use peer_model(cfg)")
     geo = cfg.geometry
     w = wall_arrays(geo)
     r, s, c, m = cfg.robot, cfg.sensor, cfg.controller, cfg.simulation

@@ -83,7 +83,7 @@ def test_exact_arcs_with_ideal_wheels_lie_on_the_true_circle():
 
 
 def test_euler_steps_lie_on_the_inscribed_polygon_circle():
-    # The first round's model: the regular polygon's circle of the Euler test above.
+    # The Euler model: the regular polygon's circle of the Euler test above.
     tr = far_run("euler", 0.0)
     radius = 20.0 * 0.05 / (2 * math.sin(0.8 * 0.05 / 2))
     centre = np.array([20.0 * 0.05 / 2, -20.0 * 0.05 / 2 / math.tan(0.8 * 0.05 / 2)])

@@ -1,7 +1,7 @@
 """Results pinned before refactors: the paper's default run must stay bit-identical.
 
 The numbers were produced by main at commit 085c72c (before the objective-layer refactor) on
-one CPU device with JAX 0.10.2, with the first round's model (forward Euler, ideal wheels); a
+one CPU device with JAX 0.10.2, with the Euler model (forward Euler, ideal wheels); a
 change that moves them changes what users get for the same config and seed and must say so.
 """
 
@@ -11,7 +11,7 @@ import pytest
 
 import wfjax
 
-# The first round's model and objective: forward Euler, ideal wheels, the plain MSE.
+# The Euler model and objective (report.reproduce.euler_model): forward Euler, ideal wheels, the plain MSE.
 EULER = wfjax.TuneConfig(
     robot=wfjax.RobotConfig(motor_tau=0.0),
     simulation=wfjax.SimulationConfig(integrator="euler", effort_weight=0.0),
@@ -44,7 +44,7 @@ def test_paper_default_run_is_pinned():
 def test_short_runs_of_other_optimisers_are_pinned(name):
     gains, fitness = SHORT_PINNED[name]
     cfg = dataclasses.replace(EULER, optimizer=name, generations=30, chunk=10)
-    if name == "acor":  # pinned with the first round's defaults (q = 1e-4 until this round)
+    if name == "acor":  # pinned with q = 1e-4 (the default is now another)
         cfg = dataclasses.replace(cfg, acor=wfjax.ACORConfig(q=1e-4, xi=0.85))
     result = wfjax.tune(cfg)
     assert result.gains == gains

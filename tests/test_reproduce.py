@@ -74,7 +74,7 @@ def test_reproduce_writes_a_report_and_an_interrupted_one_resumes_to_it(tmp_path
     assert f"Made by `wfjax reproduce --seeds 2 --generations 4 --out {tmp_path / 'a'}`" in report
     for claim in ("final fitness", "stabilises", "corners", "time per generation"):
         assert claim in report
-    assert "## The same claims under the first round's model" in report
+    assert "## The same claims under the Euler model" in report
     for name in _reproduce.REPORT_FILES:
         assert (tmp_path / "a" / name).stat().st_size > 0
     assert "holds" in out or "fails" in out
@@ -100,7 +100,7 @@ def test_reproduce_writes_a_report_and_an_interrupted_one_resumes_to_it(tmp_path
     for name in ("aca", "ga", "acor"):
         assert resumed[name]["rows"] == first[name]["rows"], name
         assert resumed[name]["best_fitness"] == first[name]["best_fitness"], name
-    assert resumed["first_round"] == first["first_round"]
+    assert resumed["euler_model"] == first["euler_model"]
     assert [c["claim"] for c in resumed["claims"]] == [c["claim"] for c in first["claims"]]
     for a, b in zip(first["claims"], resumed["claims"], strict=True):
         if "time" not in a["claim"]:  # timings are measured anew for the stage that reran

@@ -82,7 +82,7 @@ def test_rollout_matches_numpy_reference(preset, gains, objective):
 @pytest.mark.parametrize(
     "integrator,motor_tau,dt,gains",
     [
-        ("euler", 0.0, 0.05, GOOD_GAINS),  # the first round's model
+        ("euler", 0.0, 0.05, GOOD_GAINS),  # the Euler model (report.reproduce.euler_model)
         ("exact", 0.0, 0.05, (0.5, 0.05, 0.4)),  # ideal wheels, exact arcs
         ("exact", 0.2, 0.1, (0.3, 0.02, 0.5)),  # a slow motor
         ("exact", 0.05, 0.6, (0.3, 0.0, 0.3)),  # 0.6 s period: 4 plant sub-steps, a crash

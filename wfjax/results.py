@@ -203,7 +203,7 @@ class TuneResult:
             *(float(_numbers(f"result.timing.{k}", data["timing"][k], ())) for k in Timing._fields)
         )
         _check_consistent(gains, float(fitness), history, config)
-        diagnostics = data.get("diagnostics", {})  # absent in results of the first round
+        diagnostics = data.get("diagnostics", {})  # absent in results written before diagnostics existed
         if not isinstance(diagnostics, dict):
             raise ValueError(f"result.diagnostics is a {type(diagnostics).__name__}: must be an object")
         _warn_versions(data["versions"])

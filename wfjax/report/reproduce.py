@@ -56,8 +56,8 @@ def _per_seed(results, cfg):
     return rows
 
 
-def first_round_model(cfg: TuneConfig) -> TuneConfig:
-    """``cfg`` with the first round's model and objective: forward Euler (the paper's eq. 2 as
+def euler_model(cfg: TuneConfig) -> TuneConfig:
+    """``cfg`` with the Euler model and objective: forward Euler (the paper's eq. 2 as
     printed), ideal wheels, the plain objective (no turn effort)."""
     return dataclasses.replace(
         cfg,
@@ -103,7 +103,7 @@ def reproduce(
     stage_progress=None,
 ) -> dict:
     """Run the ACA and the GA on seeds 0..seeds-1 and measure each of the paper's claims, on
-    ``cfg``'s model and (unless ``cfg`` is it already) on the first round's Euler model, without
+    ``cfg``'s model and (unless ``cfg`` is it already) on the Euler model (``euler_model``), without
     stability requirements (the paper's unconstrained problem, whatever ``cfg`` says).
 
     Args:
@@ -114,7 +114,7 @@ def reproduce(
 
     Returns:
         dict with per-seed rows, histories and a ``claims`` list (one dict per claim); under
-        ``first_round`` the same rows and claims (timing excluded) on the first round's model.
+        ``euler_model`` the same rows and claims (timing excluded) on the Euler model.
     """
     cfg = dataclasses.replace(  # the paper's problem: no stability requirements
         TuneConfig() if cfg is None else cfg, generations=generations, requirements=RequirementsConfig.none()
@@ -145,24 +145,24 @@ def reproduce(
         }
         out[name]["results"] = results
     out["claims"] = _claims(out)
-    euler = first_round_model(cfg)
+    euler = euler_model(cfg)
     if euler != cfg:
         first = {}
         for name in ("aca", "ga"):
             stage_cfg = dataclasses.replace(euler, optimizer=name)
             results, _ = _stage(
                 checkpoint,
-                f"first_round_{name}",
+                f"euler_{name}",
                 stage_cfg,
                 seed_list,
                 lambda c=stage_cfg, n=name: (
-                    api.tune_seeds(c, seed_list, _report(f"{n}, first-round model")),
+                    api.tune_seeds(c, seed_list, _report(f"{n}, Euler model")),
                     {},
                 ),
             )
             first[name] = {"rows": _per_seed(results, euler)}
         first["claims"] = _claims(first, timing=False)
-        out["first_round"] = first
+        out["euler_model"] = first
     return out
 
 
@@ -325,10 +325,10 @@ def write_report(out: dict, folder, command: str) -> None:
         "median of 5 runs of one colony); the paper reports 11.2x. Scoring the 50 robots dominates both, so",
         "the paper's gap says more about its implementation than about the algorithms.",
     ]
-    if "first_round" in out:
+    if "euler_model" in out:
         lines += [
             "",
-            "## The same claims under the first round's model",
+            "## The same claims under the Euler model",
             "",
             "Forward Euler (eq. 2 as printed), ideal wheels and the paper's plain MSE, the same seeds and",
             "settings: how much of each verdict belongs to the model rather than to the optimisers.",
@@ -336,7 +336,7 @@ def write_report(out: dict, folder, command: str) -> None:
             "| claim | ACA | GA | p | holds? | holds on the default model? |",
             "|---|---|---|---:|---|---|",
         ]
-        for c, default in zip(out["first_round"]["claims"], out["claims"], strict=False):
+        for c, default in zip(out["euler_model"]["claims"], out["claims"], strict=False):
             lines.append(
                 f"| {c['claim']} | {_fmt(c['aca'], c['unit'])} | {_fmt(c['ga'], c['unit'])} | "
                 f"{c['p']:.2g} | {'yes' if c['holds'] else 'no'} | {'yes' if default['holds'] else 'no'} |"

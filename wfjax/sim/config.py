@@ -342,7 +342,7 @@ class SimulationConfig:
     and the plant is integrated over ``substeps`` sub-steps (at least; more are added so that
     no sub-step moves the robot farther than half its body radius, which keeps it from
     passing through a wall at any ``dt``). ``integrator = "exact"`` (default) advances each
-    sub-step along the unicycle's exact arc; ``"euler"`` is the first round's forward-Euler
+    sub-step along the unicycle's exact arc; ``"euler"`` is the paper's forward-Euler
     step (the paper's eq. 2 as printed), kept to reproduce and compare its numbers.
 
     ``effort_weight`` (cm^2 per (rad/s)^2, default 2) adds ``effort_weight * u^2`` per step
