@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 from children import run_json
 
+import wfjax
+import wfjax.plan
 from wfjax import native
 
 HAS_COMPILER = native._compiler() is not None
@@ -159,3 +161,20 @@ def test_a_missing_source_is_reported_not_raised(monkeypatch, tmp_path):
     assert not native.available(wait=False)
     native._builder.join()
     assert native.status() == f"off ([Errno 2] No such file or directory: '{tmp_path / 'spin_gather.cc'}')"
+
+
+def test_it_spins_only_where_each_device_has_a_core_of_its_own(monkeypatch):
+    # A spinning device without its own core would hold the core of the one it waits for.
+    assert native.usable_cores() >= 1
+    monkeypatch.setattr(native, "usable_cores", lambda: 2)
+    assert [native.suits(d) for d in (1, 2, 3)] == [False, True, False]
+    monkeypatch.setattr(native, "available", lambda wait=True: True)
+    monkeypatch.setattr(wfjax.xla, "active", lambda: True)
+    cfg = wfjax.TuneConfig()
+    obj, _ = wfjax.objective.from_config(cfg, batch=cfg.population)
+    run = wfjax.plan.plan(cfg)
+    two = obj._replace(devices=2)
+    assert wfjax.api._with_spin_gather(two, run).spin_gather
+    assert not wfjax.api._with_spin_gather(obj._replace(devices=1), run).spin_gather
+    monkeypatch.setattr(native, "usable_cores", lambda: 1)  # two devices on one core: XLA's sleep
+    assert not wfjax.api._with_spin_gather(two, run).spin_gather

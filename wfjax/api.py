@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wfjax import diagnostics, driver, margins, native, objective, optimizers, xla
+from wfjax import devices, diagnostics, driver, margins, native, objective, optimizers, xla
 from wfjax.config import TuneConfig
 from wfjax.driver import Progress
 from wfjax.plan import Plan, plan
@@ -371,10 +371,11 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
 
 def _with_spin_gather(obj: objective.Objective, run: Plan) -> objective.Objective:
     """``obj`` gathering its devices' fitness with the spinning gather (``wfjax.native``) where
-    it is split over several devices, built already, wfjax's XLA settings are on (``xla.active``)
-    and the run's optimisers do not use the gradient (the gather has no derivative); else as it
-    was (XLA's all-gather, the same bits)."""
-    spin = xla.active() and not run.uses_gradient and obj.devices != 1 and native.available(wait=False)
+    it is split over several devices, each on a core of its own (``native.suits``), built
+    already, wfjax's XLA settings are on (``xla.active``) and the run's optimisers do not use
+    the gradient (the gather has no derivative); else as it was (XLA's all-gather, the same bits)."""
+    split = obj.devices or devices.device_count()
+    spin = xla.active() and not run.uses_gradient and native.suits(split) and native.available(wait=False)
     return obj._replace(spin_gather=spin)
 
 

@@ -16,7 +16,7 @@ gathers with XLA meanwhile), and kept in ``~/.cache/wfjax/native`` (or
 too while wfjax's XLA settings are off (``wfjax.xla``). Its barrier
 is one per process, so only the optimisers' generation chunks use it (``api.tune_many`` and
 ``api.minimize_seeds``), run one at a time (``running``), and not with gradients (the call has
-no derivative).
+no derivative); nor with more devices than cores (``suits``).
 """
 
 from __future__ import annotations
@@ -143,6 +143,22 @@ def available(wait: bool = True) -> bool:
     else:
         _load()
     return "library" in _state
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # no affinity call on this platform
+        return os.cpu_count() or 1
+
+
+def suits(devices: int) -> bool:
+    """Whether a gather of ``devices`` devices should spin: only where each device has a core
+    of its own. The barrier spins while it waits, so a device without its own core would hold
+    the core of the device it waits for (it yields after ``kSpins`` looks, so it would not
+    hang, but every meeting would cost a scheduler slice); XLA's all-gather sleeps instead."""
+    return 1 < devices <= usable_cores()
 
 
 def status() -> str:
