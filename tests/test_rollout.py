@@ -471,3 +471,19 @@ def test_no_tunnelling_through_walls_at_any_step(integrator, dt, speed):
     # it stopped within one sub-step of touching: at most half a body radius deeper
     assert tr.wall_distance.min() >= cfg.robot.body_radius - 0.5 * cfg.robot.body_radius - 1e-9
     assert tr.wall_distance.min() <= cfg.robot.body_radius
+
+
+def test_evaluate_scores_with_the_unrolled_cast_and_the_bits_of_the_reduction(monkeypatch):
+    # evaluate takes the optimisers' form of the cast (faster per call); tune's final scores,
+    # one call, keep the reduction (shorter compile): both must give the same fitness bits.
+    robust = dataclasses.replace(DEFAULT, robust=dataclasses.replace(DEFAULT.robust, samples=2))
+    gains = np.random.default_rng(7).uniform(0.0, 1.2, (40, 3))
+    gains[5] = np.nan
+    seen = []
+    fitness = objective.fitness
+    monkeypatch.setattr(objective, "fitness", lambda o, b, a: seen.append(o.layout) or fitness(o, b, a))
+    for cfg in (DEFAULT, robust, dataclasses.replace(DEFAULT, requirements=wfjax.RequirementsConfig.none())):
+        public = wfjax.evaluate(gains, cfg)
+        reduction = wfjax.api._score(cfg, gains, None, wfjax.api._fitness_call)
+        chex.assert_trees_all_equal(public, reduction)
+    assert [layout.unrolled_cast for layout in seen] == [True, False] * 3

@@ -60,16 +60,20 @@ class Trajectory(NamedTuple):
     summary: dict
 
 
-def _score(cfg: TuneConfig, gains, key, compute, nominal: bool = False):
-    """Run ``compute(objective, args, batch)`` on a (N, 3) batch in the configured precision."""
+def _score(cfg: TuneConfig, gains, key, compute, nominal: bool = False, unrolled_cast: bool = False):
+    """Run ``compute(objective, args, batch)`` on a (N, 3) batch in the configured precision
+    (``unrolled_cast``: as in ``objective.nominal``)."""
     cfg = _check_config(cfg)
     with objective.precision_scope(cfg):
         batch = objective.as_gain_batch(gains, cfg.simulation.precision)
         n = batch.shape[0]
         if n == 0:  # no rows, no results: score one placeholder row and return none of it
-            empty = _score(cfg, jnp.zeros((1, 3), batch.dtype), key, compute, nominal)
+            empty = _score(cfg, jnp.zeros((1, 3), batch.dtype), key, compute, nominal, unrolled_cast)
             return jax.tree_util.tree_map(lambda a: a[:0], empty)
-        built = objective.nominal(cfg, key, n) if nominal else objective.from_config(cfg, key, n)
+        if nominal:
+            built = objective.nominal(cfg, key, n, unrolled_cast)
+        else:
+            built = objective.from_config(cfg, key, n, unrolled_cast)
         return jax.device_get(compute(*built, batch))
 
 
@@ -95,6 +99,10 @@ def summarize(gains, cfg: TuneConfig, key=None):
     return out
 
 
+def _fitness_call(obj, args, batch):
+    return objective.fitness(obj, batch, args)
+
+
 @xla.entry
 def evaluate(gains, cfg: TuneConfig, key=None) -> np.ndarray:
     """Fitness of a batch of gains in one compiled, vmapped call.
@@ -109,7 +117,10 @@ def evaluate(gains, cfg: TuneConfig, key=None) -> np.ndarray:
         the robust aggregate over the scenarios (``key`` is then unused: each scenario has
         its own noise draw).
     """
-    out = _score(cfg, gains, key, lambda obj, args, batch: objective.fitness(obj, batch, args))
+    # The optimisers' form of the ray cast (the same bits): a call of 50 gain sets takes
+    # 1.2-1.4x a generation of tune where the reduction took 1.9x; its first call compiles
+    # about 0.4 s longer. One-shot scoring inside wfjax (_final_scores) keeps the reduction.
+    out = _score(cfg, gains, key, _fitness_call, unrolled_cast=True)
     chex.assert_rank(out, 1)
     return out
 
@@ -386,7 +397,9 @@ def _final_scores(gains, cfg):
     draws = diagnostics.perturbed_gains(gains).reshape(-1, 3)
     batch = np.concatenate([gains, draws])
     summaries = summarize(batch, cfg)
-    fitness = evaluate(batch, cfg) if cfg.robust.samples or cfg.requirements.active else summaries.fitness
+    penalised_or_robust = cfg.robust.samples or cfg.requirements.active
+    # evaluate's fitness, compiled with the ray cast's reduction: one call, so the shorter compile
+    fitness = _score(cfg, batch, None, _fitness_call) if penalised_or_robust else summaries.fitness
     n = gains.shape[0]
     summaries = jax.tree_util.tree_map(lambda a: a[:n], summaries)
     return summaries, fitness[:n], fitness[n:].reshape(n, -1)

@@ -184,8 +184,8 @@ def nominal(cfg, key=None, batch: int | None = None, unrolled_cast: bool = False
     (``sim.Layout.unrolled_cast``; larger batches, in blocks, always unroll it). In a batch
     of one block per device it runs each step faster (a generation of the default 50
     candidates about 0.6x as long, its rollouts) and compiles about 0.1-0.2 s longer: the
-    optimisers' calls take it (``tune``); ``evaluate`` and a result's final summaries keep the
-    reduction (unrolled with their older loop emitters they compiled 0.3 s longer). The two
+    optimisers' calls and ``evaluate`` take it; a result's final summaries and scores keep the
+    reduction (one call each: unrolled they compiled 0.3-0.4 s longer). The two
     forms give the same fitness bits (tests/test_rollout.py), but at an exact tie of two walls
     they share the minimum's derivative out differently: ``tune`` leaves it off for optimisers
     that use the gradient."""
@@ -248,12 +248,16 @@ def as_gain_batch(gains, dtype) -> jax.Array:
         raise ValueError(
             f"gains of dtype {np.asarray(gains).dtype} are invalid: must be real numbers (float or int)"
         )
-    arr = jnp.asarray(gains, dtype=dtype)
+    # Host gains are cast and shaped in NumPy (the same rounding as XLA's convert), so that the
+    # call puts one array on the device and dispatches nothing else: 20 us, where jnp's cast
+    # and reshape were two compiled calls, about 90 us of an evaluate of 50 gain sets.
+    xp = jnp if isinstance(gains, jax.Array) else np
+    arr = xp.asarray(gains, dtype=jnp.dtype(dtype))
     if arr.ndim == 1:
         arr = arr[None, :]
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ValueError(f"gains has shape {tuple(arr.shape)}: must be (N, 3) or (3,) (Kp, Ki, Kd)")
-    return arr
+    return jnp.asarray(arr)
 
 
 @functools.partial(jax.jit, static_argnames=("objective",))
