@@ -25,3 +25,41 @@ def write_rows(path, rows: list, **fields) -> None:
 
     payload = {"cpu": cpu_name(), "devices": jax.device_count(), **fields, "rows": rows}
     Path(path).write_text(json.dumps(payload, indent=1) + "\n")
+
+
+def cpu_flags() -> set:
+    """The CPU's feature flags (from /proc/cpuinfo; empty where there is none)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return set()
+
+
+def float32_lanes() -> int:
+    """float32 lanes of the widest vector the CPU has: 16 with AVX-512, 8 with AVX2, else 4."""
+    flags = cpu_flags()
+    return 16 if "avx512f" in flags else 8 if "avx2" in flags else 4
+
+
+def cpu_ghz() -> float:
+    """The clock /proc/cpuinfo reports (a VM's nominal one; NaN where there is none), GHz."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("cpu MHz"):
+                return float(line.split(":", 1)[1]) / 1000.0
+    except (OSError, ValueError):
+        pass
+    return float("nan")
+
+
+def floor_ms(operations: int, candidates: int, steps: int, cores: int, dtype_bytes: int = 4) -> float:
+    """The time ``operations`` per candidate-step would take at the machine's peak: every
+    core issuing two vector operations per cycle on full vectors (``float32_lanes``, half as
+    many lanes in float64) at ``cpu_ghz``. A division counts as one operation, so the floor is
+    optimistic by the divisions' longer latency."""
+    lanes = float32_lanes() * 4 // dtype_bytes
+    per_second = cores * 2 * lanes * cpu_ghz() * 1e9
+    return 1000.0 * operations * candidates * steps / per_second
