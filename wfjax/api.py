@@ -5,6 +5,9 @@ returns NumPy arrays at this edge only; the traceable core is ``wfjax.sim``. Eac
 turns wfjax's XLA settings on first (``wfjax.xla.entry``: ``xla.apply``, once per process, and
 only before JAX has started); so do ``study.run_study``, ``validate.validate`` and
 ``report.reproduce``.
+
+(About 420 lines: the ten public calls, each a short wrapper with its docstring, and the one
+place that turns a run's final carry into TuneResults; the run itself is ``wfjax.driver``.)
 """
 
 from __future__ import annotations
