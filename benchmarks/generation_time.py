@@ -48,10 +48,10 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 sys.path.insert(0, str(Path(__file__).parent.parent / "tests"))  # the slow NumPy reference
+import exact_peer  # noqa: E402
 import peers  # noqa: E402
 import reference  # noqa: E402
 import simd_peer  # noqa: E402
-import strict_peer  # noqa: E402
 from machine import cpu_ghz, cpu_name, float32_lanes, floor_ms  # noqa: E402
 
 from wfjax import objective  # noqa: E402
@@ -127,29 +127,29 @@ def strongest_peer(cfg, repeats):
     return out
 
 
-def strict_peer_rows(cfg, big, quick):
-    """The strict-IEEE peer (``strict_peer.py``): its time at 50 and 1000 candidates in float32
-    and float64, interleaved with wfjax's ACA as ``paired_with_peer``; its agreement with
-    ``wfjax.evaluate`` on 64 gain sets in each precision; and the machine's floor for its
-    operation count (``machine.floor_ms``)."""
+def exact_peer_rows(cfg, big, quick):
+    """The exact peer (``exact_peer.py``, the bits of ``wfjax.evaluate``): its time at 50 and
+    1000 candidates (float32), interleaved with wfjax's ACA as ``paired_with_peer``; its
+    agreement with ``wfjax.evaluate`` on 64 gain sets in each precision; and the machine's
+    floor for its operation count (``machine.floor_ms``)."""
     out = {"lanes_float32": float32_lanes(), "cpu_ghz": cpu_ghz()}
     pool = np.random.default_rng(0).uniform(0.1, 0.9, (64, 3))
     for precision in ("float32", "float64"):
         c = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, precision=precision))
-        params = strict_peer.strict_params(c)
+        params = exact_peer.exact_params(c)
         start = time.perf_counter()
-        got = strict_peer.strict_fitness(pool, params)
+        got = exact_peer.exact_fitness(pool, params)
         out[f"first_call_{precision}_s"] = time.perf_counter() - start
         want = np.asarray(wfjax.evaluate(pool, c))
         rel = np.abs(got - want) / want
         out[f"identical_{precision}"] = float(np.mean(got == want))
         out[f"median_rel_diff_{precision}"] = float(np.median(rel))
         out[f"max_rel_diff_{precision}"] = float(np.max(rel))
-    params = strict_peer.strict_params(cfg)
-    ops = strict_peer.operations(params)
+    params = exact_peer.exact_params(cfg)
+    ops = exact_peer.operations(params)
     out["operations_per_candidate_step"] = ops
     for n, c, rounds, per in ((50, cfg, 10 if quick else 30, 50), (1000, big, 5 if quick else 15, 10)):
-        paired = paired_with_peer(c, rounds, per, other=lambda g: strict_peer.strict_fitness(g, params))
+        paired = paired_with_peer(c, rounds, per, other=lambda g: exact_peer.exact_fitness(g, params))
         out[f"paired_{n}"] = paired
         out[f"floor_ms_{n}"] = floor_ms(ops, n, cfg.simulation.steps, os.cpu_count() or 1)
         out[f"peer_over_floor_{n}"] = paired["peer_ms_median"] / out[f"floor_ms_{n}"]
@@ -516,7 +516,7 @@ def main(argv=None):
     out.update(strongest_peer(cfg, repeats))
     out["paired_with_peer_50"] = paired_with_peer(cfg, 10 if args.quick else 30)
     out["paired_with_peer_1000"] = paired_with_peer(big, 5 if args.quick else 15, per_chunk=10)
-    out["strict_peer"] = strict_peer_rows(cfg, big, args.quick)
+    out["exact_peer"] = exact_peer_rows(cfg, big, args.quick)
     out["synchronisation"] = synchronisation_us()
     out["evaluate_tax_50"] = evaluate_tax(cfg, 10 if args.quick else 30)
     out["evaluate_tax_1000"] = evaluate_tax(big, 5 if args.quick else 15, per_chunk=10)
@@ -553,10 +553,10 @@ def main(argv=None):
     return out
 
 
-def _strict_peer_line(sp) -> str:
+def _exact_peer_line(sp) -> str:
     p50, p1000 = sp["paired_50"], sp["paired_1000"]
     return (
-        "Strict-IEEE numba peer (`strict_peer.py`, the model transcribed, no fast math), "
+        "Exact numba peer (`exact_peer.py`, XLA's arithmetic: the bits of `evaluate`), "
         f"interleaved with wfjax's ACA: at 50 candidates peer {p50['peer_ms_median']:.3f} ms, ACA "
         f"{p50['aca_ms_median']:.3f} ms (ACA / peer {p50['ratio_median']:.2f}); at 1000 peer "
         f"{p1000['peer_ms_median']:.2f} ms, ACA {p1000['aca_ms_median']:.2f} ms "
@@ -618,7 +618,7 @@ def markdown(o) -> str:
         f"XLA's collective {sy.get('xla_collective_us', float('nan')):.1f} us, wfjax's spinning "
         f"gather {sy.get('spin_gather_us', float('nan')):.1f} us ({sy['spin_gather']}), numba's fork and "
         f"join {sy['numba_fork_join_us']:.1f} us ({sy['numba_threading_layer']}).",
-        _strict_peer_line(o["strict_peer"]),
+        _exact_peer_line(o["exact_peer"]),
         "`wfjax.evaluate` against a generation inside `tune`, interleaved: "
         + "; ".join(
             f"at {n}: evaluate {o[k]['peer_ms_median']:.3f} ms, ACA generation "

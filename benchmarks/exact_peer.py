@@ -1,45 +1,51 @@
-"""A strict-IEEE compiled peer: numba, wfjax's model transcribed operation by operation, no fast math.
+"""An exact compiled peer: numba, the bits of ``wfjax.evaluate`` in float32 and float64.
 
-``simd_peer.py`` is written for speed with ``fastmath``; this one computes every quantity of
-wfjax's rollout (``wfjax.sim.rollout``) with the same operations in the same order, each
-constant in the run's precision (float32 or float64, as the TuneConfig says), and no fast math:
-a timing against it compares the same work, and its results are the model's to within a
-rounding. It takes from wfjax only the scenario's numbers (``wfjax.sim.sim_params``: walls, the
-lag's coefficients and Gauss nodes, all host-side) and the cosines and sines of the ray mount
-angles and of the start heading, computed by XLA once (constants of the scenario: the step
-itself has no trigonometric call; the heading's cosine and sine are carried and rotated by the
-short Taylor polynomial of ``robot.small_angle_cos_sin``).
+``simd_peer.py`` is written for speed with ``fastmath``; this one computes every number of
+wfjax's rollout (``wfjax.sim.rollout``) as XLA's CPU program computes it, so that a timing
+against it compares the same arithmetic. It takes from wfjax only the scenario's numbers
+(``wfjax.sim.sim_params``: walls, the lag's coefficients and Gauss nodes, all host-side) and
+the cosines and sines of the ray mount angles and of the start heading, computed by XLA once
+(constants of the scenario: the step has no trigonometric call; the heading's cosine and sine
+are carried and rotated by the short Taylor polynomial of ``robot.small_angle_cos_sin``).
 
-It is not bit-identical to ``wfjax.evaluate`` (the issue "Close to the floor" asks for that):
-on 251 gain sets (uniform in the box and wider) 2 agree to the bit in float64 and the median
-relative difference is 1.3e-9; on the benchmark's 64 sets in [0.1, 0.9]^3 the median is 3e-12
-in float64 and 1e-3 in float32 (a last-bit difference grows along a run, most in float32).
-What XLA does that a transcription does not, found by replaying wfjax's recorded intermediate
-values step by step and reading its optimised HLO (JAX 0.10.2, CPU): LLVM contracts a product
-that feeds an add or a subtract into one fused multiply-add (``a * b + c`` is ``fma(a, b, c)``;
-of ``a * b - c * d`` the left product is fused), the small-turn polynomial included; XLA's
-algebraic simplifier rewrites some divisions by a scalar into a multiplication by its
-reciprocal, computed once (a wheel command ``(v + h) / R`` as ``(v + h) * (1 / R)``), and
-reassociates products with constants (``0.5 * (-u) * base`` as ``(-u) * (base * 0.5)``). An
-exact peer has to make each of these choices where XLA makes them, program by program;
-``fastmath={"contract"}`` alone (numba's LLVM contracting on its own terms) got 6 of 251.
+What "as XLA computes it" took (JAX 0.10.2, CPU), found by replaying wfjax's recorded
+trajectory step by step against candidate formulas and reading the optimised HLO
+(``XLA_FLAGS=--xla_dump_to=DIR``):
+
+- every product that feeds an add or a subtract in one kernel is one fused multiply-add
+  (LLVM contracts them), the left product where both operands are products: ``a * b + c * d``
+  is ``fma(a, b, c * d)``, ``c - a * b`` is ``fma(-a, b, c)``; the polynomials too;
+- XLA's simplifier drops the ``0.0 +`` that starts the Gauss nodes' sum, so nodes 0 and 1 are
+  added as ``fma(s0, h0, s1 * h1)``; it rewrites ``0.5 * (-u) * base`` as
+  ``(-u) * (base * 0.5)``; it divides by the constant step count and by the progress target as
+  multiplications by their reciprocals (``cost * (1 / steps)``, ``progress * (1 / target)``),
+  but keeps the divisions by the wheel radius, the wheel base and ``dt``;
+- no other reassociation; divisions, square roots and the comparisons are IEEE.
+
+``fma`` is LLVM's ``llvm.fma`` intrinsic (one instruction on a CPU with FMA). The benchmark and
+``tests/test_exact_peer.py`` check the bits. A JAX release that changes XLA's simplifier or
+fusion can change them: the pinned tests would show it first, and this list says where to look.
 
 It implements wfjax's default model (``integrator = "exact"``, motor lag, one plant sub-step per
 control period, the ``mse`` objective, no sensor noise, no latency, the sensor at the axle
 midpoint, matched wheels) for the unconstrained problem (``requirements`` none: the margins
-penalty is a separate cost).
+penalty is a separate cost), on any course.
 
 Layout: candidates on the innermost loop (one row per state variable, so LLVM vectorises the
 loops over candidates), blocks of candidates spread over the cores with ``prange``.
 
-Operations per candidate-step (what the benchmark's floor uses), counted from the loops below:
-per wall 13 (the distance and the followed argmin), per ray-wall pair 17 (two cross products
-and a third, one division, the hit test, the minimum), per ray 6 (its direction), then about
-95 for the progress, PID, wheels, plant (three Gauss nodes and the step's turn, each a pair of
-polynomials) and cost; a division counts as one.
+Operations per candidate-step (what the benchmark's floor uses), the instructions of the loops
+below as written, each FMA, compare, select and division one: per wall 17 (the distance and
+the followed argmin), per ray-wall pair 23 (three cross products, one division, the hit test,
+the minimum), per ray 4 (its direction), and about 80 for the progress, PID, wheels, plant
+(three Gauss nodes and the step's turn, each a pair of polynomials) and cost: 1,176 on the
+default course (6 walls, 7 rays). A kernel that folds the walls in as constants, drops the
+products with 0 and shares the divisions does fewer (the issue "Close to the floor": 644).
 """
 
 from __future__ import annotations
+
+from fractions import Fraction
 
 import numpy as np
 
@@ -54,24 +60,24 @@ VECTOR = 16  # a block is a whole number of the widest vector (AVX-512, float32)
 ) = range(40)  # fmt: skip
 NUM_SCALARS = 40
 # per-candidate-step operations (see the module docstring)
-PER_WALL, PER_PAIR, PER_RAY, PER_STEP = 13, 17, 6, 95
+PER_WALL, PER_PAIR, PER_RAY, PER_STEP = 17, 23, 4, 80
 
 
 def supported(cfg) -> str | None:
-    """Why the strict peer cannot run ``cfg`` (None: it can)."""
+    """Why the exact peer cannot run ``cfg`` (None: it can)."""
     from wfjax.sim import plant_substeps
 
     r, s, c, m = cfg.robot, cfg.sensor, cfg.controller, cfg.simulation
     if m.integrator != "exact" or r.motor_tau <= 0 or plant_substeps(r, m) != 1 or m.objective != "mse":
-        return "the strict peer implements the default model: exact, lagging wheels, one sub-step, mse"
+        return "the exact peer implements the default model: exact, lagging wheels, one sub-step, mse"
     if s.noise_std > 0 or c.latency > 0 or any(s.origin) or r.wheel_radius_mismatch:
-        return "the strict peer has no sensor noise, latency, sensor offset or wheel mismatch"
+        return "the exact peer has no sensor noise, latency, sensor offset or wheel mismatch"
     if cfg.requirements.active or cfg.robust.samples:
-        return "the strict peer scores the nominal, unconstrained problem"
+        return "the exact peer scores the nominal, unconstrained problem"
     return None
 
 
-def strict_params(cfg) -> dict:
+def exact_params(cfg) -> dict:
     """Everything the kernel needs, from wfjax's own ``sim_params`` in the config's precision."""
     import jax
     import jax.numpy as jnp
@@ -86,7 +92,7 @@ def strict_params(cfg) -> dict:
     with jax.enable_x64(x64):
         p, static = wfjax.sim.sim_params(cfg, dtype)
         if not static.small_turns:
-            raise ValueError("the strict peer needs every turn of a step below robot.SMALL_TURN")
+            raise ValueError("the exact peer needs every turn of a step below robot.SMALL_TURN")
         # The scenario's only transcendentals, computed by XLA as the rollout does.
         cos_sin = jax.jit(lambda a: (jnp.cos(a), jnp.sin(a)))
         ray_cos, ray_sin = (np.asarray(v) for v in cos_sin(p.ray_angles))
@@ -121,26 +127,69 @@ def strict_params(cfg) -> dict:
     }
 
 
+def _fma_intrinsic():
+    """``fma(a, b, c)``, ``a * b + c`` rounded once, for numba: LLVM's ``llvm.fma`` (one
+    instruction where the CPU has FMA), as XLA's CPU code computes every product that feeds an
+    add."""
+    from numba import types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def fma(typingctx, a, b, c):
+        if not all(isinstance(x, types.Float) for x in (a, b, c)):
+            return None
+
+        def codegen(context, builder, signature, args):  # b and c cast to a's type (the run's)
+            from llvmlite import ir
+
+            args = [context.cast(builder, v, t, a) for v, t in zip(args, signature.args, strict=True)]
+            kind = args[0].type
+            declared = builder.module.declare_intrinsic("llvm.fma", [kind], ir.FunctionType(kind, [kind] * 3))
+            return builder.call(declared, args)
+
+        return a(a, b, c), codegen
+
+    return fma
+
+
+def _fma_python(a, b, c):
+    """``a * b + c`` rounded once, in the type of ``a`` (exact rational arithmetic; float32
+    rounded to nearest even from the exact value)."""
+    exact = Fraction(float(a)) * Fraction(float(b)) + Fraction(float(c))
+    if not isinstance(a, np.float32):
+        return type(a)(float(exact)) if isinstance(a, np.floating) else float(exact)
+    near = np.float32(float(exact))  # within one float32 step of the nearest
+    candidates = [np.nextafter(near, np.float32(-np.inf)), near, np.nextafter(near, np.float32(np.inf))]
+    return min(candidates, key=lambda v: (abs(Fraction(float(v)) - exact), int(v.view(np.int32)) & 1))
+
+
 def _kernel(block: int, compiled: bool = True):
     """The kernel for blocks of ``block`` candidates (a compile-time constant); with
     ``compiled=False`` the same code as plain Python (slow; what the tests run without numba)."""
     if compiled:
         import numba
 
-        njit, prange = numba.njit, numba.prange
+        njit, prange, fma = numba.njit, numba.prange, _fma_intrinsic()
     else:
 
         def njit(*_, **__):
             return lambda fn: fn
 
-        prange = range
+        prange, fma = range, _fma_python
 
     @njit(inline="always", fastmath=False, cache=True)
-    def small_turn(a, sc):  # robot.small_angle_cos_sin, its operations in its order
+    def small_turn(a, sc):  # robot.small_angle_cos_sin, each "c + a2 * p" one FMA as XLA has it
         a2 = a * a
-        cos = sc[ONE] + a2 * (sc[C2] + a2 * (sc[C4] + a2 * (sc[C6] + a2 * (sc[C8] - a2 / sc[C10]))))
-        sin = a * (sc[ONE] + a2 * (sc[S3] + a2 * (sc[S5] + a2 * (sc[S7] + a2 * (sc[S9] - a2 / sc[S11])))))
+        cos = fma(a2, fma(a2, fma(a2, fma(a2, sc[C8] - a2 / sc[C10], sc[C6]), sc[C4]), sc[C2]), sc[ONE])
+        sin = a * fma(a2, fma(a2, fma(a2, fma(a2, sc[S9] - a2 / sc[S11], sc[S7]), sc[S5]), sc[S3]), sc[ONE])
         return cos, sin
+
+    @njit(inline="always", fastmath=False, cache=True)
+    def node(q, w_c, w_g, v_c, v_g, ch, sh, nodes, sc):  # one Gauss node of robot.lagged_step
+        turn = fma(w_c, nodes[0, q], w_g * nodes[3, q])
+        speed = nodes[1, q] * fma(v_g, nodes[2, q], v_c)
+        ct, stt = small_turn(turn, sc)
+        return speed, fma(ch, ct, -(sh * stt)), fma(sh, ct, ch * stt)
 
     @njit(parallel=True, fastmath=False, cache=True, error_model="numpy")
     def run(gains, walls, rays, nodes, sc):  # noqa: C901 (one straight-line step, as wfjax's)
@@ -194,14 +243,14 @@ def _kernel(block: int, compiled: bool = True):
                     for i in range(m):
                         rx = st[0, i] - ax
                         ry = st[1, i] - ay
-                        along = min(max((rx * sx + ry * sy) * inv, zero), one)
-                        ex = rx - along * sx
-                        ey = ry - along * sy
-                        d2 = ex * ex + ey * ey
+                        along = min(max(fma(rx, sx, ry * sy) * inv, zero), one)
+                        ex = fma(-along, sx, rx)
+                        ey = fma(-along, sy, ry)
+                        d2 = fma(ex, ex, ey * ey)
                         nearest[i] = min(nearest[i], d2)
                         better = (followed > zero) and (d2 < best_d2[i])  # argmin: the first
                         best_d2[i] = d2 if better else best_d2[i]
-                        best_arc[i] = arc0 + along * length if better else best_arc[i]
+                        best_arc[i] = fma(along, length, arc0) if better else best_arc[i]
                 for i in range(m):
                     cos_h[i] = st[12, i]
                     sin_h[i] = st[13, i]
@@ -211,16 +260,16 @@ def _kernel(block: int, compiled: bool = True):
                     for w in range(num_walls):
                         ax, ay, sx, sy = walls[0, w], walls[1, w], walls[2, w], walls[3, w]
                         for i in range(m):
-                            dx = cos_h[i] * rc - sin_h[i] * rs
-                            dy = sin_h[i] * rc + cos_h[i] * rs
+                            dx = fma(cos_h[i], rc, -(sin_h[i] * rs))
+                            dy = fma(sin_h[i], rc, cos_h[i] * rs)
                             wx = ax - st[0, i]
                             wy = ay - st[1, i]
-                            along_ray = wx * sy - wy * sx
-                            denom = dx * sy - dy * sx
+                            along_ray = fma(wx, sy, -(wy * sx))
+                            denom = fma(dx, sy, -(dy * sx))
                             parallel = abs(denom) < sc[EPS]
                             inverse = one / (one if parallel else denom)
                             tt = along_ray * inverse
-                            u = (wx * dy - wy * dx) * inverse
+                            u = fma(wx, dy, -(wy * dx)) * inverse
                             hit = (not parallel) and (tt >= zero) and (u >= -sc[TOL]) and (u <= one + sc[TOL])
                             shortest[i] = min(shortest[i], tt if hit else inf)
                 if t < 0:
@@ -234,9 +283,9 @@ def _kernel(block: int, compiled: bool = True):
                     arc = best_arc[i]
                     cx = x - st[14, i]
                     cy = y - st[15, i]
-                    chord = np.sqrt(cx * cx + cy * cy)
+                    chord = np.sqrt(fma(cx, cx, cy * cy))
                     delta = arc - st[9, i]
-                    wrapped = delta - safe_loop * np.round(delta / safe_loop)
+                    wrapped = fma(-safe_loop, np.round(delta / safe_loop), delta)
                     delta = wrapped if loop > zero else delta
                     advance = min(max(delta, -chord), chord)
                     st[10, i] = st[10, i] + (advance if alive else zero)
@@ -244,16 +293,17 @@ def _kernel(block: int, compiled: bool = True):
                     st[14, i], st[15, i] = x, y
                     error = shortest[i] - sc[SETPOINT]
                     # PID (controller.pid_step)
-                    integral = min(max(st[5, i] + error * dt, -sc[INT_LIM]), sc[INT_LIM])
+                    integral = min(max(fma(error, dt, st[5, i]), -sc[INT_LIM]), sc[INT_LIM])
                     raw = (error - st[6, i]) / dt
-                    derivative = st[7, i] + blend * (raw - st[7, i])
-                    u = kp[i] * error + ki[i] * integral + kd[i] * derivative
+                    derivative = fma(blend, raw - st[7, i], st[7, i])
+                    u = fma(kd[i], derivative, fma(kp[i], error, ki[i] * integral))
                     u = min(max(u, -sc[OUT_LIM]), sc[OUT_LIM])
                     st[5, i], st[6, i], st[7, i] = integral, error, derivative
                     # wheels (robot.wheel_speeds of the turn-rate command -u, clamped)
-                    half_turn = half * -u * sc[BASE]
-                    right = min(max((sc[SPEED] + half_turn) / sc[RADIUS], -sc[MAX_WHEEL]), sc[MAX_WHEEL])
-                    left = min(max((sc[SPEED] - half_turn) / sc[RADIUS], -sc[MAX_WHEEL]), sc[MAX_WHEEL])
+                    half_base = sc[BASE] * half  # XLA: 0.5 * (-u) * base as (-u) * (base * 0.5)
+                    lim = sc[MAX_WHEEL]
+                    right = min(max(fma(-u, half_base, sc[SPEED]) / sc[RADIUS], -lim), lim)
+                    left = min(max(fma(u, half_base, sc[SPEED]) / sc[RADIUS], -lim), lim)
                     # the plant (rollout._plant, robot.lagged_step)
                     live = one if alive else zero
                     gap_r = st[3, i] - right
@@ -263,34 +313,35 @@ def _kernel(block: int, compiled: bool = True):
                     v_g = live * (half * sc[RADIUS] * (gap_r + gap_l))
                     w_g = live * (sc[RADIUS] * (gap_r - gap_l) / sc[BASE])
                     ch, sh = st[12, i], st[13, i]
-                    move_x = zero
-                    move_y = zero
-                    for q in range(3):
-                        turn = w_c * nodes[0, q] + w_g * nodes[3, q]
-                        speed = nodes[1, q] * (v_c + v_g * nodes[2, q])
-                        ct, stt = small_turn(turn, sc)
-                        move_x = move_x + speed * (ch * ct - sh * stt)
-                        move_y = move_y + speed * (sh * ct + ch * stt)
-                    omega = w_c + w_g * sc[MEAN]
-                    st[0, i] = x + dt * move_x
-                    st[1, i] = y + dt * move_y
-                    st[2, i] = st[2, i] + omega * dt
+                    # the three Gauss nodes: node 0's and node 1's terms added as one FMA, then node 2's
+                    sp0, cx0, sy0 = node(0, w_c, w_g, v_c, v_g, ch, sh, nodes, sc)
+                    sp1, cx1, sy1 = node(1, w_c, w_g, v_c, v_g, ch, sh, nodes, sc)
+                    sp2, cx2, sy2 = node(2, w_c, w_g, v_c, v_g, ch, sh, nodes, sc)
+                    move_x = fma(sp2, cx2, fma(sp0, cx0, sp1 * cx1))
+                    move_y = fma(sp2, sy2, fma(sp0, sy0, sp1 * sy1))
+                    omega = fma(w_g, sc[MEAN], w_c)
+                    st[0, i] = fma(dt, move_x, x)
+                    st[1, i] = fma(dt, move_y, y)
+                    st[2, i] = fma(omega, dt, st[2, i])
                     ct, stt = small_turn(omega * dt, sc)
-                    st[12, i] = ch * ct - sh * stt
-                    st[13, i] = sh * ct + ch * stt
-                    new_r = right + gap_r * sc[DECAY]
-                    new_l = left + gap_l * sc[DECAY]
+                    st[12, i] = fma(ch, ct, -(sh * stt))
+                    st[13, i] = fma(sh, ct, ch * stt)
+                    new_r = fma(gap_r, sc[DECAY], right)
+                    new_l = fma(gap_l, sc[DECAY], left)
                     st[3, i] = new_r if alive else st[3, i]
                     st[4, i] = new_l if alive else st[4, i]
-                    step_cost = error * error + sc[EFFORT] * u * u
+                    step_cost = fma(error, error, sc[EFFORT] * u * u)
                     st[11, i] = st[11, i] + (step_cost if alive else crash_cost)
                     st[8, i] = one if alive else zero
             for i in range(m):
                 steps_f = sc[STEPS]
-                shortfall = min(max(one - st[10, i] / (target if target > zero else one), zero), one)
+                # XLA: 1 - progress * (1 / target) and cost * (1 / steps), each reciprocal once,
+                # and the left product of the sum fused
+                recip_target = one / (target if target > zero else one)
+                shortfall = min(max(fma(-st[10, i], recip_target, one), zero), one)
                 shortfall = shortfall if target > zero else zero
-                fitness = st[11, i] / steps_f + sc[STALL] * c_worst * shortfall
-                worst_fitness = crash_cost + sc[STALL] * c_worst
+                fitness = fma(st[11, i], one / steps_f, sc[STALL] * c_worst * shortfall)
+                worst_fitness = fma(sc[CRASH], c_worst, sc[STALL] * c_worst)
                 ok = st[16, i] > zero and np.isfinite(fitness)
                 out[lo + i] = fitness if ok else worst_fitness
         return out
@@ -308,9 +359,9 @@ def block_size(n: int, threads: int) -> int:
     return min(BLOCK, -(-per_thread // VECTOR) * VECTOR)
 
 
-def strict_fitness(gains: np.ndarray, params: dict, compiled: bool = True) -> np.ndarray:
-    """(N, 3) gains -> (N,) fitness of wfjax's model (dtype follows ``params``); ``compiled``:
-    numba's kernel, else the same code run by Python."""
+def exact_fitness(gains: np.ndarray, params: dict, compiled: bool = True) -> np.ndarray:
+    """(N, 3) gains -> (N,) fitness, the bits of ``wfjax.evaluate`` (dtype follows ``params``);
+    ``compiled``: numba's kernel, else the same code run by Python (slow)."""
     dtype = params["scalars"].dtype
     if compiled:
         import numba

@@ -1,0 +1,75 @@
+"""The benchmark's exact peer (benchmarks/exact_peer.py) gives the bits of ``wfjax.evaluate``.
+
+Its plain-Python form (the numba kernel's own code, run without numba, with an exact fused
+multiply-add) on a short run from a start where the controller works from the first step, in
+float32 and float64; with numba (the ``bench`` extra) also the compiled kernel on the whole
+default run. The timings of the benchmark rest on this: the peer computes the same numbers.
+"""
+
+import dataclasses
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import wfjax
+
+sys.path.insert(0, str(Path(__file__).parent.parent / "benchmarks"))
+import exact_peer  # noqa: E402
+
+
+def short(precision="float64", steps=60, start=(50.0, 32.0, 0.3)):
+    """The default course from a start 12 cm off the setpoint, turned 0.3 rad away from the
+    wall (on the default start the controller has nothing to do before the first corner)."""
+    cfg = wfjax.TuneConfig(requirements=wfjax.RequirementsConfig.none())
+    simulation = dataclasses.replace(cfg.simulation, precision=precision, steps=steps)
+    course = dataclasses.replace(cfg.course, start=start)
+    return dataclasses.replace(cfg, simulation=simulation, course=course)
+
+
+def gain_sets(n=12):
+    gains = np.random.default_rng(3).uniform([0.0, 0.0, 0.0], [3.0, 1.0, 1.0], (n, 3))
+    gains[4] = (np.nan, 0.2, 0.2)  # invalid: the worst fitness
+    gains[5] = (0.0, 0.0, 0.0)  # no control: drives on into the wall
+    return gains
+
+
+@pytest.mark.parametrize("precision, n", [("float64", 12), ("float32", 8)])  # float32's FMA is slower
+def test_the_peers_code_gives_the_bits_of_evaluate(precision, n):
+    cfg = short(precision)
+    gains = gain_sets()[:n]
+    want = wfjax.evaluate(gains, cfg)
+    assert np.all(want[np.arange(n) != 4] > 1.0) and want[4] == want.max()  # every run works
+    got = exact_peer.exact_fitness(gains, exact_peer.exact_params(cfg), compiled=False)
+    np.testing.assert_array_equal(got, want)
+
+
+def test_a_changed_constant_is_seen():
+    # The check can fail: the filter's time constant 0.1% off changes the fitness.
+    cfg = short()
+    params = exact_peer.exact_params(cfg)
+    params["scalars"][exact_peer.FILTER] *= 1.001
+    got = exact_peer.exact_fitness(gain_sets(), params, compiled=False)
+    assert np.sum(got != wfjax.evaluate(gain_sets(), cfg)) >= 6  # of 12: those the filter touches
+
+
+@pytest.mark.skipif(importlib.util.find_spec("numba") is None, reason="numba is in the bench extra")
+def test_the_compiled_peer_gives_the_bits_of_evaluate_on_the_default_run():
+    rng = np.random.default_rng(0)
+    in_box = rng.uniform([0.0, 0.0, 0.0], [3.0, 1.0, 1.0], (40, 3))
+    gains = np.concatenate([in_box, rng.uniform(0.0, 10.0, (10, 3))])  # chaotic ones too
+    for precision in ("float32", "float64"):
+        cfg = wfjax.TuneConfig(requirements=wfjax.RequirementsConfig.none())
+        cfg = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, precision=precision))
+        got = exact_peer.exact_fitness(gains, exact_peer.exact_params(cfg))
+        np.testing.assert_array_equal(got, wfjax.evaluate(gains, cfg))
+
+
+def test_the_peer_refuses_what_it_does_not_model():
+    euler = dataclasses.replace(short().simulation, integrator="euler")
+    with pytest.raises(ValueError, match="default model"):
+        exact_peer.exact_params(dataclasses.replace(short(), simulation=euler))
+    assert "unconstrained" in exact_peer.supported(wfjax.TuneConfig())  # the margins are a penalty
+    assert exact_peer.supported(short()) is None
