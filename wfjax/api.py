@@ -121,7 +121,7 @@ def evaluate(gains, cfg: TuneConfig, key=None) -> np.ndarray:
         its own noise draw).
     """
     # The optimisers' form of the ray cast (the same bits): a call of 50 gain sets takes
-    # 1.3-1.6x a generation of tune where the reduction took 1.5-1.9x; its first call compiles
+    # 1.3-1.8x a generation of tune where the reduction took 1.5-1.9x; its first call compiles
     # about 0.4 s longer. One-shot scoring inside wfjax (_final_scores) keeps the reduction.
     out = _score(cfg, gains, key, _fitness_call, unrolled_cast=True)
     chex.assert_rank(out, 1)
