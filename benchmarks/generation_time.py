@@ -93,29 +93,40 @@ def tune_wall_s(cfg):
 
 
 def strongest_peer(cfg, repeats):
-    """SIMD numba on the default model: float32 and float64, 50 and 1000 candidates, checked
-    against wfjax in float64 on 64 gain sets."""
+    """The numba peers of the default model, SIMD with fast math and exact: float32 and
+    float64, 50 and 1000 candidates; the strongest is the fastest of them. The SIMD one is
+    checked against wfjax in float64 on 64 gain sets (the exact one in ``exact_peer_rows``)."""
     out = {"numba_cpu_features": os.environ.get("NUMBA_CPU_FEATURES", "host default")}
     rng = np.random.default_rng(1)
     for n in (50, 1000):
         gains = rng.uniform(0, 1, (n, 3))
+        reps = repeats if n == 50 else max(3, repeats // 8)
         for name, dtype in (("float32", np.float32), ("float64", np.float64)):
             params = simd_peer.simd_params(cfg, dtype)
             start = time.perf_counter()
             simd_peer.simd_fitness(gains, params)
             if n == 50:
                 out[f"simd_{name}_first_call_s"] = time.perf_counter() - start
-            reps = repeats if n == 50 else max(3, repeats // 8)
             out[f"simd_{name}_ms_{n}"] = median_ms(
                 lambda p=params, g=gains: simd_peer.simd_fitness(g, p), reps
+            )
+            c = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, precision=name))
+            exact = exact_peer.exact_params(c)
+            exact_peer.exact_fitness(gains, exact)
+            out[f"exact_{name}_ms_{n}"] = median_ms(
+                lambda p=exact, g=gains: exact_peer.exact_fitness(g, p), reps
             )
     gains = np.random.default_rng(1).uniform(0, 1, (cfg.population, 3))
     params64 = simd_peer.simd_params(cfg, np.float64)
     out["numpy_default_ms_per_generation"] = median_ms(lambda: simd_peer.numpy_fitness(gains, params64), 3)
-    out["strongest_peer_ms_per_generation"] = min(out["simd_float32_ms_50"], out["simd_float64_ms_50"])
-    out["strongest_peer_ms_per_generation_1000"] = min(
-        out["simd_float32_ms_1000"], out["simd_float64_ms_1000"]
-    )
+    for n, suffix in ((50, ""), (1000, "_1000")):
+        times = {
+            f"numba {kind} ({name})": out[f"{key}_{name}_ms_{n}"]
+            for kind, key in (("SIMD, fast math", "simd"), ("exact", "exact"))
+            for name in ("float32", "float64")
+        }
+        out[f"strongest_peer{suffix}"] = min(times, key=times.get)
+        out[f"strongest_peer_ms_per_generation{suffix}"] = min(times.values())
     pool = np.random.default_rng(0).uniform(0.1, 0.9, (64, 3))
     cfg64 = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, precision="float64"))
     f64 = np.asarray(wfjax.evaluate(pool, cfg64))
@@ -583,7 +594,7 @@ def markdown(o) -> str:
     for label, key in (
         ("wfjax ACA (ask + evaluate + tell), default model", "aca_ms_per_generation"),
         (
-            "numba SIMD (candidates on the vector axis), default model: the strongest peer",
+            f"{o['strongest_peer']}, candidates on the vector axis, default model: the strongest peer",
             "strongest_peer_ms_per_generation",
         ),
         ("wfjax GA, default model", "ga_ms_per_generation"),
@@ -601,7 +612,7 @@ def markdown(o) -> str:
     rows += [
         "",
         f"At 1000 candidates x 800 steps: wfjax ACA {o['aca_ms_per_generation_1000']:.1f} ms, "
-        f"numba SIMD {o['strongest_peer_ms_per_generation_1000']:.1f} ms "
+        f"{o['strongest_peer_1000']} {o['strongest_peer_ms_per_generation_1000']:.1f} ms "
         f"({o['ratio_to_strongest_peer_1000']:.2f}x; at 50: {o['ratio_to_strongest_peer_50']:.2f}x). "
         "SIMD peer against wfjax in float64 on 64 random gain sets: "
         f"median {o['simd_float64_median_rel_diff']:.1e}, max {o['simd_float64_max_rel_diff']:.1e}; "
