@@ -6,15 +6,20 @@ import platform
 from pathlib import Path
 
 
-def cpu_name() -> str:
-    """The CPU's model name (from /proc/cpuinfo where there is one)."""
+def _cpuinfo(field: str) -> str | None:
+    """The first ``field`` of /proc/cpuinfo (None where there is no such file or field)."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
+            if line.startswith(field):
                 return line.split(":", 1)[1].strip()
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    return None
+
+
+def cpu_name() -> str:
+    """The CPU's model name (from /proc/cpuinfo where there is one)."""
+    return _cpuinfo("model name") or platform.processor() or platform.machine()
 
 
 def write_rows(path, rows: list, **fields) -> None:
@@ -29,13 +34,7 @@ def write_rows(path, rows: list, **fields) -> None:
 
 def cpu_flags() -> set:
     """The CPU's feature flags (from /proc/cpuinfo; empty where there is none)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("flags"):
-                return set(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return set()
+    return set((_cpuinfo("flags") or "").split())
 
 
 def float32_lanes() -> int:
@@ -47,12 +46,9 @@ def float32_lanes() -> int:
 def cpu_ghz() -> float:
     """The clock /proc/cpuinfo reports (a VM's nominal one; NaN where there is none), GHz."""
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("cpu MHz"):
-                return float(line.split(":", 1)[1]) / 1000.0
-    except (OSError, ValueError):
-        pass
-    return float("nan")
+        return float(_cpuinfo("cpu MHz")) / 1000.0
+    except (TypeError, ValueError):
+        return float("nan")
 
 
 def floor_ms(operations: int, candidates: int, steps: int, cores: int, dtype_bytes: int = 4) -> float:
