@@ -31,16 +31,25 @@ control period, the ``mse`` objective, no sensor noise, no latency, the sensor a
 midpoint, matched wheels) for the unconstrained problem (``requirements`` none: the margins
 penalty is a separate cost), on any course.
 
-Layout: candidates on the innermost loop (one row per state variable, so LLVM vectorises the
-loops over candidates), blocks of candidates spread over the cores with ``prange``.
+How it is built: the kernel's source is written for the scenario (``_source``), one straight-line
+step with the scenario's numbers as constants, then compiled by numba (about 15 s a precision and
+block size; nothing is cached between processes):
 
-Operations per candidate-step (what the benchmark's floor uses), the instructions of the loops
-below as written, each FMA, compare, select and division one: per wall 17 (the distance and
-the followed argmin), per ray-wall pair 23 (three cross products, one division, the hit test,
-the minimum), per ray 4 (its direction), and about 80 for the progress, PID, wheels, plant
-(three Gauss nodes and the step's turn, each a pair of polynomials) and cost: 1,176 on the
-default course (6 walls, 7 rays). A kernel that folds the walls in as constants, drops the
-products with 0 and shares the divisions does fewer (the issue "Close to the floor": 644).
+- every wall and ray is unrolled; a product with a constant 0 is dropped and one with +-1 passed
+  through (the same number but for the sign of a zero, which no later result depends on);
+- a wall whose direction is a signed power of two of an earlier wall's shares its division by
+  the ray's cross product (``1 / (k d)`` is exactly ``(1 / k) (1 / d)``; the parallel test becomes
+  ``|d| >= eps / |k|``): 14 divisions for the 42 ray-wall pairs of the L room;
+- the minima (the shortest range, the nearest wall) are trees, not chains (exact: a minimum
+  returns one of its inputs);
+- candidates are the innermost loop, the state of a block in one array at constant offsets (so
+  LLVM vectorises the step across candidates without runtime alias checks); blocks of
+  candidates are spread over the cores with ``prange``.
+
+Operations per candidate-step (what the benchmark's floor uses) are counted as the step is
+written: each multiply, add, FMA, division, square root, minimum, maximum, comparison, ``&``
+and select one, a negation none (it folds into its FMA). On the default course (6 walls, 7
+rays): 826, of them 668 the sensor and the followed wall; 28 are divisions.
 """
 
 from __future__ import annotations
@@ -59,8 +68,6 @@ VECTOR = 16  # a block is a whole number of the widest vector (AVX-512, float32)
     INF, C2, C4, C6, C8, C10, S3, S5, S7, S9, S11, THETA0,
 ) = range(40)  # fmt: skip
 NUM_SCALARS = 40
-# per-candidate-step operations (see the module docstring)
-PER_WALL, PER_PAIR, PER_RAY, PER_STEP = 17, 23, 4, 80
 
 
 def supported(cfg) -> str | None:
@@ -163,190 +170,414 @@ def _fma_python(a, b, c):
     return min(candidates, key=lambda v: (abs(Fraction(float(v)) - exact), int(v.view(np.int32)) & 1))
 
 
-def _kernel(block: int, compiled: bool = True):
-    """The kernel for blocks of ``block`` candidates (a compile-time constant); with
-    ``compiled=False`` the same code as plain Python (slow; what the tests run without numba)."""
+class _Const:
+    """A number of the scenario, known when the kernel is written (a constant of its code)."""
+
+    def __init__(self, value):
+        self.value = value
+
+
+class _Writer:
+    """Writes one step as straight-line code, the scenario's numbers as constants: a product
+    with a constant 0 is dropped, one with +-1 passed through (the same number, but for the sign
+    of a zero, which no later result depends on). Counts the operations it writes: each
+    multiply, add, FMA, division, square root, minimum, maximum, comparison, ``&`` and select
+    one; a negation none (it folds into the FMA or product it feeds)."""
+
+    def __init__(self, dtype, consts: dict):
+        self.dtype, self.consts = dtype, consts
+        self.lines: list[str] = []
+        self.written: dict[str, str] = {}
+        self.ops = 0
+
+    def k(self, value) -> _Const:
+        return _Const(self.dtype(value))
+
+    def _name(self, v) -> str:
+        if not isinstance(v, _Const):
+            return v
+        value = self.dtype(v.value)
+        key = (value.tobytes(), str(value.dtype))
+        if key not in self.consts:
+            self.consts[key] = (f"k{len(self.consts)}", value)
+        return self.consts[key][0]
+
+    def emit(self, template: str, *args, ops: int = 1) -> str:
+        expr = template.format(*(self._name(a) for a in args))
+        if expr in self.written:  # the same operation on the same operands: its value again
+            return self.written[expr]
+        name = f"v{len(self.lines)}"
+        self.lines.append(f"{name} = {expr}")
+        self.written[expr] = name
+        self.ops += ops
+        return name
+
+    def assign(self, target: str, v) -> None:
+        self.lines.append(f"{target} = {self._name(v)}")
+
+    @staticmethod
+    def _is(v, value) -> bool:
+        return isinstance(v, _Const) and v.value == value
+
+    def neg(self, a):
+        return self.k(-a.value) if isinstance(a, _Const) else self.emit("-{}", a, ops=0)
+
+    def mul(self, a, b):
+        if self._is(a, 0) or self._is(b, 0):
+            return self.k(0)
+        for one, other in ((a, b), (b, a)):
+            if self._is(one, 1):
+                return other
+            if self._is(one, -1):
+                return self.neg(other)
+        if isinstance(a, _Const) and isinstance(b, _Const):
+            return self.k(a.value * b.value)
+        return self.emit("{} * {}", a, b)
+
+    def add(self, a, b):
+        if self._is(b, 0):
+            return a
+        if self._is(a, 0):
+            return b
+        return self.emit("{} + {}", a, b)
+
+    def sub(self, a, b):
+        if self._is(b, 0):
+            return a
+        if self._is(a, 0):
+            return self.neg(b)
+        return self.emit("{} - {}", a, b)
+
+    def fma(self, a, b, c):
+        """``a * b + c`` rounded once."""
+        if self._is(a, 0) or self._is(b, 0):
+            return c
+        if self._is(c, 0):
+            return self.mul(a, b)
+        for one, other in ((a, b), (b, a)):
+            if self._is(one, 1):
+                return self.add(other, c)
+            if self._is(one, -1):
+                return self.sub(c, other)
+        return self.emit("fma({}, {}, {})", a, b, c)
+
+    def div(self, a, b):
+        return a if self._is(b, 1) else self.emit("{} / {}", a, b)
+
+    def call(self, fn: str, *args):
+        return self.emit(fn + "(" + ", ".join(["{}"] * len(args)) + ")", *args)
+
+    def compare(self, a, op: str, b):
+        return self.emit("{} " + op + " {}", a, b)
+
+    def both(self, *conditions):
+        out = conditions[0]
+        for c in conditions[1:]:
+            out = self.emit("{} & {}", out, c)
+        return out
+
+    def select(self, condition, a, b):
+        return self.emit("{} if {} else {}", a, condition, b)
+
+    def clamp(self, a, lo, hi):
+        return self.call("min", self.call("max", a, lo), hi)
+
+    def smallest(self, values):
+        """The minimum as a tree (exact: a minimum returns one of its inputs)."""
+        values = list(values)
+        while len(values) > 1:
+            pairs = [self.call("min", a, b) for a, b in zip(values[::2], values[1::2], strict=False)]
+            values = pairs + ([values[-1]] if len(values) % 2 else [])
+        return values[0]
+
+
+def _power_of_two_ratio(vec, rep) -> float | None:
+    """k with ``vec == k * rep`` exactly and k a signed power of two, else None."""
+    for a, b in zip(vec, rep, strict=True):
+        if (a == 0) != (b == 0):
+            return None
+    ratios = {float(a) / float(b) for a, b in zip(vec, rep, strict=True) if b != 0}
+    if len(ratios) != 1:
+        return None
+    k = ratios.pop()
+    mantissa, _ = np.frexp(abs(k))
+    exact = all(a == type(a)(k) * b for a, b in zip(vec, rep, strict=True))
+    return k if mantissa == 0.5 and exact else None
+
+
+def _observe(em: _Writer, x, y, ch, sh, params):
+    """The sensor and the followed wall at pose (x, y, cos, sin): (nearest wall's squared
+    distance, arc position on the followed wall, shortest ray range)."""
+    walls, rays, sc = params["walls"], params["rays"], params["scalars"]
+    k = em.k
+    zero, one = k(0), k(1)
+    num_walls = walls.shape[1]
+    followed = [w for w in range(num_walls) if walls[5, w] > 0]
+    squared, best_d2, best_arc = [], None, k(0)
+    wall_x, wall_y = [], []
+    for w in range(num_walls):
+        ax, ay, sx, sy, inv, _, arc0, length = (k(v) for v in walls[:, w])
+        rx, ry = em.sub(x, ax), em.sub(y, ay)
+        along = em.clamp(em.mul(em.fma(rx, sx, em.mul(ry, sy)), inv), zero, one)
+        ex = em.fma(em.neg(along), sx, rx)
+        ey = em.fma(em.neg(along), sy, ry)
+        d2 = em.fma(ex, ex, em.mul(ey, ey))
+        squared.append(d2)
+        if w in followed:
+            arc = em.fma(along, length, arc0)
+            if best_d2 is None:  # the first followed wall: any finite distance is better than inf
+                best_d2, best_arc = d2, arc
+            else:  # argmin: the first of equals
+                better = em.compare(d2, "<", best_d2)
+                if w != followed[-1]:
+                    best_d2 = em.select(better, d2, best_d2)
+                best_arc = em.select(better, arc, best_arc)
+        wall_x.append(em.sub(ax, x))
+        wall_y.append(em.sub(ay, y))
+    # the walls by direction: a wall whose direction is a signed power of two of an earlier
+    # one's shares its division (1 / (k d) is exactly (1 / k) (1 / d))
+    classes: dict[int, list[tuple[int, float]]] = {}
+    for w in range(num_walls):
+        for rep in classes:
+            ratio = _power_of_two_ratio(walls[2:4, w], walls[2:4, rep])
+            if ratio is not None:
+                classes[rep].append((w, ratio))
+                break
+        else:
+            classes[w] = [(w, 1.0)]
+    along_ray = [
+        em.fma(wall_x[w], k(walls[3, w]), em.neg(em.mul(wall_y[w], k(walls[2, w])))) for w in range(num_walls)
+    ]
+    low, high = k(-sc[TOL]), k(sc[ONE] + sc[TOL])
+    ranges = [k(sc[MAX_RANGE])]
+    for a in range(rays.shape[1]):
+        rc, rs = k(rays[0, a]), k(rays[1, a])
+        dx = em.fma(ch, rc, em.neg(em.mul(sh, rs)))
+        dy = em.fma(sh, rc, em.mul(ch, rs))
+        for rep, members in classes.items():
+            denom = em.fma(dx, k(walls[3, rep]), em.neg(em.mul(dy, k(walls[2, rep]))))
+            size = em.call("abs", denom)
+            inverse = em.div(one, denom)  # inf where parallel: masked by the hit test
+            for w, ratio in members:
+                inv_w = em.mul(inverse, k(1.0 / ratio))
+                crossing = em.compare(size, ">=", k(sc[EPS] / abs(ratio)))  # not parallel
+                t = em.mul(along_ray[w], inv_w)
+                u = em.mul(em.fma(wall_x[w], dy, em.neg(em.mul(wall_y[w], dx))), inv_w)
+                hit = em.both(
+                    crossing, em.compare(t, ">=", zero), em.compare(u, ">=", low), em.compare(u, "<=", high)
+                )
+                ranges.append(em.select(hit, t, k(sc[INF])))
+    return em.smallest(squared), best_arc, em.smallest(ranges)
+
+
+def _small_turn(em: _Writer, a, sc):
+    """``robot.small_angle_cos_sin``, each ``c + a2 * p`` one FMA as XLA has it."""
+    k = em.k
+    a2 = em.mul(a, a)
+    cos = em.sub(k(sc[C8]), em.div(a2, k(sc[C10])))
+    for c in (C6, C4, C2, ONE):
+        cos = em.fma(a2, cos, k(sc[c]))
+    sin = em.sub(k(sc[S9]), em.div(a2, k(sc[S11])))
+    for c in (S7, S5, S3, ONE):
+        sin = em.fma(a2, sin, k(sc[c]))
+    return cos, em.mul(a, sin)
+
+
+def _rotate(em: _Writer, ch, sh, ct, st):
+    """(cos, sin) of the heading turned by the angle of (ct, st)."""
+    return em.fma(ch, ct, em.neg(em.mul(sh, st))), em.fma(sh, ct, em.mul(ch, st))
+
+
+def _step(em: _Writer, params) -> None:
+    """One control period from the state's variables (``STATE``) and the gains (kp, ki, kd):
+    the observation, progress, PID, wheels, the plant (three Gauss nodes and the turn) and the
+    cost; assigns each state variable's new value to ``new_<name>``."""
+    sc, nodes, k = params["scalars"], params["nodes"], em.k
+    zero, one = k(0), k(1)
+    dt = k(sc[DT])
+    nearest, arc, shortest = _observe(em, "x", "y", "ch", "sh", params)
+    alive = em.both(em.compare("alive", ">", zero), em.compare(em.call("sqrt", nearest), ">", k(sc[BODY])))
+    cx, cy = em.sub("x", "px"), em.sub("y", "py")
+    chord = em.call("sqrt", em.fma(cx, cx, em.mul(cy, cy)))
+    delta = em.sub(arc, "arc")
+    loop = sc[LOOP]
+    if loop > 0:  # a closed followed wall: the change of arc position wrapped to the loop
+        delta = em.fma(k(-loop), em.call("rint", em.div(delta, k(loop))), delta)
+    advance = em.clamp(delta, em.neg(chord), chord)
+    em.assign("new_progress", em.add("progress", em.select(alive, advance, zero)))
+    em.assign("new_arc", arc)
+    em.assign("new_px", "x")
+    em.assign("new_py", "y")
+    error = em.sub(shortest, k(sc[SETPOINT]))
+    # PID (controller.pid_step)
+    integral = em.clamp(em.fma(error, dt, "integral"), k(-sc[INT_LIM]), k(sc[INT_LIM]))
+    raw = em.div(em.sub(error, "error"), dt)
+    blend = sc[DT] / (sc[FILTER] + sc[DT])
+    derivative = em.fma(k(blend), em.sub(raw, "derivative"), "derivative")
+    u = em.fma("kd", derivative, em.fma("kp", error, em.mul("ki", integral)))
+    u = em.clamp(u, k(-sc[OUT_LIM]), k(sc[OUT_LIM]))
+    em.assign("new_integral", integral)
+    em.assign("new_error", error)
+    em.assign("new_derivative", derivative)
+    # wheels (robot.wheel_speeds of the turn-rate command -u, clamped); XLA computes
+    # 0.5 * (-u) * base as (-u) * (base * 0.5)
+    half_base, speed, radius, lim = k(sc[BASE] * sc[HALF]), k(sc[SPEED]), k(sc[RADIUS]), k(sc[MAX_WHEEL])
+    right = em.clamp(em.div(em.fma(em.neg(u), half_base, speed), radius), k(-sc[MAX_WHEEL]), lim)
+    left = em.clamp(em.div(em.fma(u, half_base, speed), radius), k(-sc[MAX_WHEEL]), lim)
+    # the plant (rollout._plant, robot.lagged_step)
+    live = em.select(alive, one, zero)
+    gap_r, gap_l = em.sub("right", right), em.sub("left", left)
+    half_radius, base = k(sc[HALF] * sc[RADIUS]), k(sc[BASE])
+    v_c = em.mul(live, em.mul(half_radius, em.add(right, left)))
+    w_c = em.mul(live, em.div(em.mul(radius, em.sub(right, left)), base))
+    v_g = em.mul(live, em.mul(half_radius, em.add(gap_r, gap_l)))
+    w_g = em.mul(live, em.div(em.mul(radius, em.sub(gap_r, gap_l)), base))
+    moves = []
+    for q in range(3):  # the Gauss nodes
+        turn = em.fma(w_c, k(nodes[0, q]), em.mul(w_g, k(nodes[3, q])))
+        node_speed = em.mul(k(nodes[1, q]), em.fma(v_g, k(nodes[2, q]), v_c))
+        cos_q, sin_q = _rotate(em, "ch", "sh", *_small_turn(em, turn, sc))
+        moves.append((node_speed, cos_q, sin_q))
+    (s0, c0, n0), (s1, c1, n1), (s2, c2, n2) = moves  # nodes 0 and 1 as one FMA, then node 2
+    move_x = em.fma(s2, c2, em.fma(s0, c0, em.mul(s1, c1)))
+    move_y = em.fma(s2, n2, em.fma(s0, n0, em.mul(s1, n1)))
+    omega = em.fma(w_g, k(sc[MEAN]), w_c)
+    em.assign("new_x", em.fma(dt, move_x, "x"))
+    em.assign("new_y", em.fma(dt, move_y, "y"))
+    new_ch, new_sh = _rotate(em, "ch", "sh", *_small_turn(em, em.mul(omega, dt), sc))
+    em.assign("new_ch", new_ch)
+    em.assign("new_sh", new_sh)
+    decay = k(sc[DECAY])
+    em.assign("new_right", em.select(alive, em.fma(gap_r, decay, right), "right"))
+    em.assign("new_left", em.select(alive, em.fma(gap_l, decay, left), "left"))
+    step_cost = em.fma(error, error, em.mul(em.mul(k(sc[EFFORT]), u), u))
+    worst = max(sc[MAX_RANGE] - sc[SETPOINT], sc[SETPOINT])
+    crash_cost = sc[CRASH] * (worst * worst)
+    em.assign("new_cost", em.add("cost", em.select(alive, step_cost, k(crash_cost))))
+    em.assign("new_alive", live)
+
+
+STATE = (
+    "x", "y", "right", "left", "integral", "error", "derivative", "alive", "arc", "progress", "cost",
+    "ch", "sh", "px", "py",
+)  # fmt: skip
+
+
+def _finish(em: _Writer, params) -> None:
+    """The fitness from the final state: the mean cost plus the stall penalty of the progress
+    shortfall (XLA: ``cost * (1 / steps)`` and ``1 - progress * (1 / target)``); ``fitness``."""
+    sc, k = params["scalars"], params["scalars"].dtype.type
+    worst = max(sc[MAX_RANGE] - sc[SETPOINT], sc[SETPOINT])
+    c_worst = worst * worst
+    target = sc[MIN_PROGRESS] * sc[SPEED] * sc[STEPS] * sc[DT]
+    stall = em.k(sc[STALL] * c_worst)
+    if target > 0:
+        shortfall = em.fma(em.neg("progress"), em.k(k(1) / target), em.k(1))
+        stall = em.mul(stall, em.clamp(shortfall, em.k(0), em.k(1)))
+    else:
+        stall = em.mul(stall, em.k(0))
+    em.assign("fitness", em.fma("cost", em.k(k(1) / sc[STEPS]), stall))
+
+
+def _source(params, block: int) -> tuple[str, dict, int]:
+    """The kernel's Python source for blocks of ``block`` candidates, its constants and its
+    operations per candidate-step."""
+    sc = params["scalars"]
+    consts: dict = {}
+    start = _Writer(sc.dtype.type, consts)
+    _, arc0, shortest0 = _observe(start, "x", "y", "ch", "sh", params)
+    start.assign("arc", arc0)
+    start.assign("error", start.sub(shortest0, start.k(sc[SETPOINT])))
+    step = _Writer(sc.dtype.type, consts)
+    _step(step, params)
+    end = _Writer(sc.dtype.type, consts)
+    _finish(end, params)
+    worst = max(sc[MAX_RANGE] - sc[SETPOINT], sc[SETPOINT])
+    c_worst = worst * worst
+    worst_fitness = _fma_python(sc[CRASH], c_worst, sc[STALL] * c_worst)
+    named = {name: value for name, value in consts.values()}
+    named.update(
+        X0=sc[X0], Y0=sc[Y0], COS0=sc[COS0], SIN0=sc[SIN0], WHEEL0=sc[SPEED] / sc[RADIUS],
+        ZERO=sc.dtype.type(0), ONE=sc.dtype.type(1), WORST=worst_fitness, BLOCK=block, STEPS=int(sc[STEPS]),
+        DTYPE=sc.dtype.type,
+    )  # fmt: skip
+
+    def body(lines, indent):
+        return "\n".join(" " * indent + line for line in lines)
+
+    slot = {v: j * block for j, v in enumerate((*STATE, "kp", "ki", "kd", "valid"))}
+    # one array of every block's state, each variable at a constant offset: LLVM sees that the
+    # loop's loads and stores do not overlap (separate arrays would need runtime checks)
+    start_values = dict(
+        x="x",
+        y="y",
+        ch="ch",
+        sh="sh",
+        px="x",
+        py="y",
+        right="WHEEL0",
+        left="WHEEL0",
+        alive="ONE",
+        integral="ZERO",
+        derivative="ZERO",
+        progress="ZERO",
+        cost="ZERO",
+        arc="arc",
+        error="error",
+    )
+    loads = [f"{v} = s[{slot[v]} + i]" for v in (*STATE, "kp", "ki", "kd")]
+    stores = [f"s[{slot[v]} + i] = new_{v}" for v in STATE]
+    src = f"""
+def run(gains):
+    n = gains.shape[1]
+    out = np.empty(n, dtype=DTYPE)
+    for b in prange(n // BLOCK):
+        block(gains, out, b * BLOCK)
+    return out
+
+
+def block(gains, out, lo):
+    s = np.empty({len(slot) * block}, dtype=DTYPE)
+    for i in range(BLOCK):
+        g0, g1, g2 = gains[0, lo + i], gains[1, lo + i], gains[2, lo + i]
+        valid = np.isfinite(g0) & np.isfinite(g1) & np.isfinite(g2)
+        s[{slot["valid"]} + i] = ONE if valid else ZERO
+        s[{slot["kp"]} + i] = g0 if valid else ZERO
+        s[{slot["ki"]} + i] = g1 if valid else ZERO
+        s[{slot["kd"]} + i] = g2 if valid else ZERO
+        x, y, ch, sh = X0, Y0, COS0, SIN0
+{body(start.lines, 8)}
+{body([f"s[{slot[v]} + i] = {value}" for v, value in start_values.items()], 8)}
+    for t in range(STEPS):
+        for i in range(BLOCK):
+{body(loads, 12)}
+{body(step.lines, 12)}
+{body(stores, 12)}
+    for i in range(BLOCK):
+        progress, cost = s[{slot["progress"]} + i], s[{slot["cost"]} + i]
+{body(end.lines, 8)}
+        out[lo + i] = fitness if s[{slot["valid"]} + i] > ZERO and np.isfinite(fitness) else WORST
+"""
+    return src, named, step.ops
+
+
+def _kernel(params, block: int, compiled: bool = True):
+    """The kernel of ``params``' scenario for blocks of ``block`` candidates, and its operations
+    per candidate-step; with ``compiled=False`` the same code run by Python (slow; what the
+    tests run without numba)."""
+    src, named, ops = _source(params, block)
     if compiled:
         import numba
 
-        njit, prange, fma = numba.njit, numba.prange, _fma_intrinsic()
+        namespace = {"prange": numba.prange, "fma": _fma_intrinsic()}
     else:
-
-        def njit(*_, **__):
-            return lambda fn: fn
-
-        prange, fma = range, _fma_python
-
-    @njit(inline="always", fastmath=False, cache=True)
-    def small_turn(a, sc):  # robot.small_angle_cos_sin, each "c + a2 * p" one FMA as XLA has it
-        a2 = a * a
-        cos = fma(a2, fma(a2, fma(a2, fma(a2, sc[C8] - a2 / sc[C10], sc[C6]), sc[C4]), sc[C2]), sc[ONE])
-        sin = a * fma(a2, fma(a2, fma(a2, fma(a2, sc[S9] - a2 / sc[S11], sc[S7]), sc[S5]), sc[S3]), sc[ONE])
-        return cos, sin
-
-    @njit(inline="always", fastmath=False, cache=True)
-    def node(q, w_c, w_g, v_c, v_g, ch, sh, nodes, sc):  # one Gauss node of robot.lagged_step
-        turn = fma(w_c, nodes[0, q], w_g * nodes[3, q])
-        speed = nodes[1, q] * fma(v_g, nodes[2, q], v_c)
-        ct, stt = small_turn(turn, sc)
-        return speed, fma(ch, ct, -(sh * stt)), fma(sh, ct, ch * stt)
-
-    @njit(parallel=True, fastmath=False, cache=True, error_model="numpy")
-    def run(gains, walls, rays, nodes, sc):  # noqa: C901 (one straight-line step, as wfjax's)
-        n = gains.shape[1]
-        blocks = (n + block - 1) // block
-        out = np.empty(n, dtype=gains.dtype)
-        num_walls, num_rays, steps = walls.shape[1], rays.shape[1], int(sc[STEPS])
-        zero, one, half, inf = sc[ZERO], sc[ONE], sc[HALF], sc[INF]
-        dt = sc[DT]
-        # per-run constants, computed in the dtype as wfjax's program computes them
-        worst = max(sc[MAX_RANGE] - sc[SETPOINT], sc[SETPOINT])
-        c_worst = worst * worst
-        crash_cost = sc[CRASH] * c_worst
-        blend = dt / (sc[FILTER] + dt)
-        target = sc[MIN_PROGRESS] * sc[SPEED] * sc[STEPS] * dt
-        loop = sc[LOOP]
-        safe_loop = loop if loop > zero else one
-        for b in prange(blocks):
-            lo = b * block
-            m = min(block, n - lo)
-            # x y theta wheel_r wheel_l integral previous_error derivative alive arc progress cost
-            # cos sin previous_x previous_y valid
-            st = np.zeros((17, block), dtype=gains.dtype)
-            kp = np.zeros(block, dtype=gains.dtype)
-            ki = np.zeros(block, dtype=gains.dtype)
-            kd = np.zeros(block, dtype=gains.dtype)
-            nearest = np.zeros(block, dtype=gains.dtype)
-            best_d2 = np.zeros(block, dtype=gains.dtype)
-            best_arc = np.zeros(block, dtype=gains.dtype)
-            cos_h = np.zeros(block, dtype=gains.dtype)
-            sin_h = np.zeros(block, dtype=gains.dtype)
-            shortest = np.zeros(block, dtype=gains.dtype)
-            for i in range(m):
-                g0, g1, g2 = gains[0, lo + i], gains[1, lo + i], gains[2, lo + i]
-                valid = np.isfinite(g0) and np.isfinite(g1) and np.isfinite(g2)
-                kp[i], ki[i], kd[i] = (g0, g1, g2) if valid else (zero, zero, zero)
-                st[16, i] = one if valid else zero
-                st[0, i], st[1, i], st[2, i] = sc[X0], sc[Y0], sc[THETA0]
-                st[3, i] = st[4, i] = sc[SPEED] / sc[RADIUS]
-                st[8, i] = one
-                st[12, i], st[13, i] = sc[COS0], sc[SIN0]
-                st[14, i], st[15, i] = sc[X0], sc[Y0]
-            for t in range(-1, steps):  # t = -1: the start's arc position and error
-                for i in range(m):
-                    nearest[i] = inf
-                    best_d2[i] = inf
-                    best_arc[i] = zero
-                for w in range(num_walls):
-                    ax, ay, sx, sy = walls[0, w], walls[1, w], walls[2, w], walls[3, w]
-                    inv, followed, arc0, length = walls[4, w], walls[5, w], walls[6, w], walls[7, w]
-                    for i in range(m):
-                        rx = st[0, i] - ax
-                        ry = st[1, i] - ay
-                        along = min(max(fma(rx, sx, ry * sy) * inv, zero), one)
-                        ex = fma(-along, sx, rx)
-                        ey = fma(-along, sy, ry)
-                        d2 = fma(ex, ex, ey * ey)
-                        nearest[i] = min(nearest[i], d2)
-                        better = (followed > zero) and (d2 < best_d2[i])  # argmin: the first
-                        best_d2[i] = d2 if better else best_d2[i]
-                        best_arc[i] = fma(along, length, arc0) if better else best_arc[i]
-                for i in range(m):
-                    cos_h[i] = st[12, i]
-                    sin_h[i] = st[13, i]
-                    shortest[i] = sc[MAX_RANGE]
-                for a in range(num_rays):
-                    rc, rs = rays[0, a], rays[1, a]
-                    for w in range(num_walls):
-                        ax, ay, sx, sy = walls[0, w], walls[1, w], walls[2, w], walls[3, w]
-                        for i in range(m):
-                            dx = fma(cos_h[i], rc, -(sin_h[i] * rs))
-                            dy = fma(sin_h[i], rc, cos_h[i] * rs)
-                            wx = ax - st[0, i]
-                            wy = ay - st[1, i]
-                            along_ray = fma(wx, sy, -(wy * sx))
-                            denom = fma(dx, sy, -(dy * sx))
-                            parallel = abs(denom) < sc[EPS]
-                            inverse = one / (one if parallel else denom)
-                            tt = along_ray * inverse
-                            u = fma(wx, dy, -(wy * dx)) * inverse
-                            hit = (not parallel) and (tt >= zero) and (u >= -sc[TOL]) and (u <= one + sc[TOL])
-                            shortest[i] = min(shortest[i], tt if hit else inf)
-                if t < 0:
-                    for i in range(m):
-                        st[9, i] = best_arc[i]
-                        st[6, i] = shortest[i] - sc[SETPOINT]
-                    continue
-                for i in range(m):
-                    x, y = st[0, i], st[1, i]
-                    alive = (st[8, i] > zero) and (np.sqrt(nearest[i]) > sc[BODY])
-                    arc = best_arc[i]
-                    cx = x - st[14, i]
-                    cy = y - st[15, i]
-                    chord = np.sqrt(fma(cx, cx, cy * cy))
-                    delta = arc - st[9, i]
-                    wrapped = fma(-safe_loop, np.round(delta / safe_loop), delta)
-                    delta = wrapped if loop > zero else delta
-                    advance = min(max(delta, -chord), chord)
-                    st[10, i] = st[10, i] + (advance if alive else zero)
-                    st[9, i] = arc
-                    st[14, i], st[15, i] = x, y
-                    error = shortest[i] - sc[SETPOINT]
-                    # PID (controller.pid_step)
-                    integral = min(max(fma(error, dt, st[5, i]), -sc[INT_LIM]), sc[INT_LIM])
-                    raw = (error - st[6, i]) / dt
-                    derivative = fma(blend, raw - st[7, i], st[7, i])
-                    u = fma(kd[i], derivative, fma(kp[i], error, ki[i] * integral))
-                    u = min(max(u, -sc[OUT_LIM]), sc[OUT_LIM])
-                    st[5, i], st[6, i], st[7, i] = integral, error, derivative
-                    # wheels (robot.wheel_speeds of the turn-rate command -u, clamped)
-                    half_base = sc[BASE] * half  # XLA: 0.5 * (-u) * base as (-u) * (base * 0.5)
-                    lim = sc[MAX_WHEEL]
-                    right = min(max(fma(-u, half_base, sc[SPEED]) / sc[RADIUS], -lim), lim)
-                    left = min(max(fma(u, half_base, sc[SPEED]) / sc[RADIUS], -lim), lim)
-                    # the plant (rollout._plant, robot.lagged_step)
-                    live = one if alive else zero
-                    gap_r = st[3, i] - right
-                    gap_l = st[4, i] - left
-                    v_c = live * (half * sc[RADIUS] * (right + left))
-                    w_c = live * (sc[RADIUS] * (right - left) / sc[BASE])
-                    v_g = live * (half * sc[RADIUS] * (gap_r + gap_l))
-                    w_g = live * (sc[RADIUS] * (gap_r - gap_l) / sc[BASE])
-                    ch, sh = st[12, i], st[13, i]
-                    # the three Gauss nodes: node 0's and node 1's terms added as one FMA, then node 2's
-                    sp0, cx0, sy0 = node(0, w_c, w_g, v_c, v_g, ch, sh, nodes, sc)
-                    sp1, cx1, sy1 = node(1, w_c, w_g, v_c, v_g, ch, sh, nodes, sc)
-                    sp2, cx2, sy2 = node(2, w_c, w_g, v_c, v_g, ch, sh, nodes, sc)
-                    move_x = fma(sp2, cx2, fma(sp0, cx0, sp1 * cx1))
-                    move_y = fma(sp2, sy2, fma(sp0, sy0, sp1 * sy1))
-                    omega = fma(w_g, sc[MEAN], w_c)
-                    st[0, i] = fma(dt, move_x, x)
-                    st[1, i] = fma(dt, move_y, y)
-                    st[2, i] = fma(omega, dt, st[2, i])
-                    ct, stt = small_turn(omega * dt, sc)
-                    st[12, i] = fma(ch, ct, -(sh * stt))
-                    st[13, i] = fma(sh, ct, ch * stt)
-                    new_r = fma(gap_r, sc[DECAY], right)
-                    new_l = fma(gap_l, sc[DECAY], left)
-                    st[3, i] = new_r if alive else st[3, i]
-                    st[4, i] = new_l if alive else st[4, i]
-                    step_cost = fma(error, error, sc[EFFORT] * u * u)
-                    st[11, i] = st[11, i] + (step_cost if alive else crash_cost)
-                    st[8, i] = one if alive else zero
-            for i in range(m):
-                steps_f = sc[STEPS]
-                # XLA: 1 - progress * (1 / target) and cost * (1 / steps), each reciprocal once,
-                # and the left product of the sum fused
-                recip_target = one / (target if target > zero else one)
-                shortfall = min(max(fma(-st[10, i], recip_target, one), zero), one)
-                shortfall = shortfall if target > zero else zero
-                fitness = fma(st[11, i], one / steps_f, sc[STALL] * c_worst * shortfall)
-                worst_fitness = fma(sc[CRASH], c_worst, sc[STALL] * c_worst)
-                ok = st[16, i] > zero and np.isfinite(fitness)
-                out[lo + i] = fitness if ok else worst_fitness
-        return out
-
-    return run
+        namespace = {"prange": range, "fma": _fma_python}
+    namespace.update(np=np, sqrt=np.sqrt, rint=np.rint, **named)
+    exec(compile(src, "<exact_peer kernel>", "exec"), namespace)  # noqa: S102 (our own generated code)
+    if compiled:  # the block alone (a parallel loop around it all takes numba 3x longer to compile)
+        namespace["block"] = numba.njit(fastmath=False, error_model="numpy")(namespace["block"])
+        namespace["run"] = numba.njit(parallel=True, fastmath=False, error_model="numpy")(namespace["run"])
+    return namespace["run"], ops
 
 
 _KERNELS: dict = {}
@@ -359,25 +590,31 @@ def block_size(n: int, threads: int) -> int:
     return min(BLOCK, -(-per_thread // VECTOR) * VECTOR)
 
 
+def _compiled(params, block: int, compiled: bool):
+    key = (block, compiled, *(params[k].tobytes() for k in ("walls", "rays", "nodes", "scalars")))
+    if key not in _KERNELS:
+        _KERNELS[key] = _kernel(params, block, compiled)
+    return _KERNELS[key]
+
+
 def exact_fitness(gains: np.ndarray, params: dict, compiled: bool = True) -> np.ndarray:
     """(N, 3) gains -> (N,) fitness, the bits of ``wfjax.evaluate`` (dtype follows ``params``);
     ``compiled``: numba's kernel, else the same code run by Python (slow)."""
     dtype = params["scalars"].dtype
+    gains = np.asarray(gains, dtype)
     if compiled:
         import numba
 
         block = block_size(len(gains), numba.get_num_threads())
     else:
         block = -(-len(gains) // VECTOR) * VECTOR
-    if (block, compiled) not in _KERNELS:
-        _KERNELS[block, compiled] = _kernel(block, compiled)
-    return _KERNELS[block, compiled](
-        np.ascontiguousarray(np.asarray(gains, dtype).T), params["walls"], params["rays"], params["nodes"],
-        params["scalars"],
-    )  # fmt: skip
+    run, _ = _compiled(params, block, compiled)
+    padded = np.zeros((3, -(-len(gains) // block) * block), dtype)  # whole blocks: gains 0 run too
+    padded[:, : len(gains)] = gains.T
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return run(padded)[: len(gains)]
 
 
 def operations(params: dict) -> int:
-    """Operations per candidate-step of the kernel (the module docstring's count)."""
-    walls, rays = params["walls"].shape[1], params["rays"].shape[1]
-    return PER_WALL * walls + PER_PAIR * walls * rays + PER_RAY * rays + PER_STEP
+    """Operations per candidate-step of the kernel (counted as its step is written)."""
+    return _source(params, VECTOR)[2]

@@ -46,6 +46,33 @@ def test_the_peers_code_gives_the_bits_of_evaluate(precision, n):
     np.testing.assert_array_equal(got, want)
 
 
+def test_the_peers_code_gives_the_bits_of_evaluate_in_a_slanted_room():
+    # No wall parallel to another: every ray-wall pair has its own division.
+    cfg = short(steps=40)
+    polygon = ((0.0, 0.0), (230.0, 10.0), (260.0, 140.0), (120.0, 210.0), (-20.0, 120.0))
+    course = dataclasses.replace(cfg.course, preset="custom", polygon=polygon, start=(60.0, 30.0, 0.05))
+    cfg = dataclasses.replace(cfg, course=course)
+    params = exact_peer.exact_params(cfg)
+    gains = gain_sets(8)
+    got = exact_peer.exact_fitness(gains, params, compiled=False)
+    np.testing.assert_array_equal(got, wfjax.evaluate(gains, cfg))
+
+
+def test_walls_share_a_division_only_where_it_is_exact():
+    ratio = exact_peer._power_of_two_ratio
+    f = np.float32
+    assert ratio(f([200.0, 0.0]), f([-100.0, 0.0])) == -2.0
+    assert ratio(f([25.0, 50.0]), f([100.0, 200.0])) == 0.25
+    assert ratio(f([150.0, 0.0]), f([100.0, 0.0])) is None  # 1.5: not a power of two
+    assert ratio(f([100.0, 50.0]), f([50.0, 50.0])) is None  # not parallel
+    assert ratio(f([0.0, 50.0]), f([50.0, 0.0])) is None
+    # the L room: its 6 walls in two directions, so each ray divides twice
+    writer = exact_peer._Writer(np.float32, {})
+    exact_peer._observe(writer, "x", "y", "ch", "sh", exact_peer.exact_params(short("float32")))
+    rays = len(wfjax.TuneConfig().sensor.angles)
+    assert sum(" / " in line for line in writer.lines) == 2 * rays
+
+
 def test_a_changed_constant_is_seen():
     # The check can fail: the filter's time constant 0.1% off changes the fitness.
     cfg = short()
