@@ -52,7 +52,7 @@ import exact_peer  # noqa: E402
 import peers  # noqa: E402
 import reference  # noqa: E402
 import simd_peer  # noqa: E402
-from machine import cpu_ghz, cpu_name, float32_lanes, floor_ms  # noqa: E402
+from machine import cpu_ghz, cpu_name, float32_lanes, floor_ms, ops_per_cycle  # noqa: E402
 
 from wfjax import objective  # noqa: E402
 
@@ -143,7 +143,7 @@ def exact_peer_rows(cfg, big, quick):
     1000 candidates (float32), interleaved with wfjax's ACA as ``paired_with_peer``; its
     agreement with ``wfjax.evaluate`` on 64 gain sets in each precision; and the machine's
     floor for its operation count (``machine.floor_ms``)."""
-    out = {"lanes_float32": float32_lanes(), "cpu_ghz": cpu_ghz()}
+    out = {"lanes_float32": float32_lanes(), "ops_per_cycle": ops_per_cycle(), "cpu_ghz": cpu_ghz()}
     pool = np.random.default_rng(0).uniform(0.1, 0.9, (64, 3))
     for precision in ("float32", "float64"):
         c = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, precision=precision))
@@ -572,7 +572,8 @@ def _exact_peer_line(sp) -> str:
         f"{p50['aca_ms_median']:.3f} ms (ACA / peer {p50['ratio_median']:.2f}); at 1000 peer "
         f"{p1000['peer_ms_median']:.2f} ms, ACA {p1000['aca_ms_median']:.2f} ms "
         f"({p1000['ratio_median']:.2f}). Floor for its {sp['operations_per_candidate_step']} operations "
-        f"per candidate-step ({sp['lanes_float32']} float32 lanes, 2 per cycle, {sp['cpu_ghz']:.2f} GHz): "
+        f"per candidate-step ({sp['lanes_float32']} float32 lanes, {sp['ops_per_cycle']} per cycle, "
+        f"{sp['cpu_ghz']:.2f} GHz): "
         f"{sp['floor_ms_50']:.3f} / {sp['floor_ms_1000']:.2f} ms, the peer {sp['peer_over_floor_50']:.1f}x "
         f"/ {sp['peer_over_floor_1000']:.1f}x it, the ACA {sp['aca_over_floor_50']:.1f}x / "
         f"{sp['aca_over_floor_1000']:.1f}x. Against `wfjax.evaluate` on 64 gain sets: identical "

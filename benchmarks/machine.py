@@ -51,11 +51,20 @@ def cpu_ghz() -> float:
         return float("nan")
 
 
+def ops_per_cycle() -> int:
+    """Vector operations a core can start per cycle on the peers' kind of work: 4 on AMD's Zen
+    (CPU family 23 and later: two FMA and two add pipes, which also take the minima, compares
+    and selects), 2 elsewhere (Intel's two vector ports at full width)."""
+    vendor, family = _cpuinfo("vendor_id"), _cpuinfo("cpu family")
+    return 4 if vendor == "AuthenticAMD" and family and int(family) >= 23 else 2
+
+
 def floor_ms(operations: int, candidates: int, steps: int, cores: int, dtype_bytes: int = 4) -> float:
     """The time ``operations`` per candidate-step would take at the machine's peak: every
-    core issuing two vector operations per cycle on full vectors (``float32_lanes``, half as
-    many lanes in float64) at ``cpu_ghz``. A division counts as one operation, so the floor is
-    optimistic by the divisions' longer latency."""
+    core starting ``ops_per_cycle`` vector operations a cycle on full vectors
+    (``float32_lanes``, half as many lanes in float64) at ``cpu_ghz``. A division counts as one
+    operation and the clock is the one /proc/cpuinfo reports (a VM's nominal clock, where the
+    CPU may boost above it), so the floor is a model, not a bound: a kernel can beat it."""
     lanes = float32_lanes() * 4 // dtype_bytes
-    per_second = cores * 2 * lanes * cpu_ghz() * 1e9
+    per_second = cores * ops_per_cycle() * lanes * cpu_ghz() * 1e9
     return 1000.0 * operations * candidates * steps / per_second
