@@ -528,15 +528,15 @@ def _source(params, block: int) -> tuple[str, dict, int]:
     loads = [f"{v} = s[{slot[v]} + i]" for v in (*STATE, "kp", "ki", "kd")]
     stores = [f"s[{slot[v]} + i] = new_{v}" for v in STATE]
     src = f"""
-def run(gains):
+def run(gains, steps):
     n = gains.shape[1]
     out = np.empty(n, dtype=DTYPE)
     for b in prange(n // BLOCK):
-        block(gains, out, b * BLOCK)
+        block(gains, out, b * BLOCK, steps)
     return out
 
 
-def block(gains, out, lo):
+def block(gains, out, lo, steps):
     s = np.empty({len(slot) * block}, dtype=DTYPE)
     for i in range(BLOCK):
         g0, g1, g2 = gains[0, lo + i], gains[1, lo + i], gains[2, lo + i]
@@ -548,7 +548,7 @@ def block(gains, out, lo):
         x, y, ch, sh = X0, Y0, COS0, SIN0
 {body(start.lines, 8)}
 {body([f"s[{slot[v]} + i] = {value}" for v, value in start_values.items()], 8)}
-    for t in range(STEPS):
+    for t in range(steps):
         for i in range(BLOCK):
 {body(loads, 12)}
 {body(step.lines, 12)}
@@ -597,9 +597,13 @@ def _compiled(params, block: int, compiled: bool):
     return _KERNELS[key]
 
 
-def exact_fitness(gains: np.ndarray, params: dict, compiled: bool = True) -> np.ndarray:
+def exact_fitness(
+    gains: np.ndarray, params: dict, compiled: bool = True, steps: int | None = None
+) -> np.ndarray:
     """(N, 3) gains -> (N,) fitness, the bits of ``wfjax.evaluate`` (dtype follows ``params``);
-    ``compiled``: numba's kernel, else the same code run by Python (slow)."""
+    ``compiled``: numba's kernel, else the same code run by Python (slow). ``steps``: control
+    periods to run, the scenario's by default; another count is for timing only (the fitness
+    is still normalised by the scenario's)."""
     dtype = params["scalars"].dtype
     gains = np.asarray(gains, dtype)
     if compiled:
@@ -612,7 +616,7 @@ def exact_fitness(gains: np.ndarray, params: dict, compiled: bool = True) -> np.
     padded = np.zeros((3, -(-len(gains) // block) * block), dtype)  # whole blocks: gains 0 run too
     padded[:, : len(gains)] = gains.T
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        return run(padded)[: len(gains)]
+        return run(padded, int(params["scalars"][STEPS]) if steps is None else steps)[: len(gains)]
 
 
 def operations(params: dict) -> int:

@@ -7,6 +7,9 @@ For each device count (each in its own process, since JAX fixes its devices at s
 - per step and per call: the fitness call the optimisers make, timed at 400 and 1600 steps for
   50 and 1000 candidates; the slope is the cost of one step of the whole batch, the intercept
   the cost of the call (dispatch, padding, collectives, the reduction back);
+- against the floor (with numba, the ``bench`` extra): the exact peer (``exact_peer.py``, the
+  same bits on as many threads as devices) timed the same way, interleaved with wfjax's calls,
+  and the floor of its operation count (``machine.floor_ms``), per step of the batch;
 - ask/tell: the ACA's generation on a free objective (``minimize`` of a sum), so the
   optimiser alone;
 - compile: the default ``tune``'s compile of its generation chunk (cold, in process), and the
@@ -151,6 +154,7 @@ def measure(count: int) -> dict:
     wfjax.use_cpu_cores(count)
     import jax.numpy as jnp
     import numpy as np
+    from machine import floor_ms
 
     from wfjax import objective
 
@@ -173,14 +177,42 @@ def measure(count: int) -> dict:
                 objective.fitness.lower(obj, gains, args).compile()
                 out[f"fitness_compile_s_{n}"] = time.perf_counter() - begin
             calls[steps] = lambda o=obj, a=args, g=gains: objective.fitness(o, g, a).block_until_ready()
+        peer = _exact_peer_calls(cfg, np.asarray(gains), count)
+        ops = peer.pop("ops", None)
+        calls.update(peer)
         times = _interleaved_ms(calls, 40 if n == 50 else 10)
         per_step = (times[1600] - times[400]) / 1200.0
         out[f"per_step_us_{n}"] = 1000.0 * per_step
         out[f"per_candidate_step_ns_{n}"] = 1e6 * per_step / n
         out[f"per_call_ms_{n}"] = times[400] - 400 * per_step
+        if ops:  # the exact peer's step the same way, and the floor of its operations
+            peer_step = (times["peer 1600"] - times["peer 400"]) / 1200.0
+            out[f"exact_peer_per_step_us_{n}"] = 1000.0 * peer_step
+            out[f"floor_per_step_us_{n}"] = 1000.0 * floor_ms(ops, n, 1, count)
+            out[f"wfjax_step_over_peer_{n}"] = per_step / peer_step
     free = wfjax.minimize(lambda g: jnp.sum(g, axis=1), dataclasses.replace(cfg, generations=300))
     out["ask_tell_ms_per_generation"] = free.timing.ms_per_generation
     return out
+
+
+def _exact_peer_calls(cfg, gains, cores: int) -> dict:
+    """The exact peer (``exact_peer.py``) on ``cores`` threads at 400 and 1600 steps, and its
+    operation count (under "ops"); empty without numba (the ``bench`` extra)."""
+    try:
+        import numba
+    except ImportError:
+        return {}
+    import exact_peer
+
+    numba.set_num_threads(min(cores, numba.config.NUMBA_NUM_THREADS))
+
+    params = exact_peer.exact_params(cfg)
+    exact_peer.exact_fitness(gains, params, steps=1)  # compile
+    calls = {
+        f"peer {steps}": lambda s=steps: exact_peer.exact_fitness(gains, params, steps=s)
+        for steps in (400, 1600)
+    }
+    return {**calls, "ops": exact_peer.operations(params)}
 
 
 def kernels(count: int) -> dict:
