@@ -28,6 +28,17 @@ def command(*argv, env=None):
     )
 
 
+UNCONSTRAINED = "[requirements]\nmin_phase_margin = 0.0\nmin_gain_margin = 0.0\nmin_delay_margin = 0.0\n"
+
+
+def long_tune(tmp_path, out):
+    """A CLI tune that cannot finish before a signal on a loaded machine (about 100 s), of the
+    unconstrained problem (these tests are of the signal handling, not the margins' compile)."""
+    config = tmp_path / "unconstrained.toml"
+    config.write_text(UNCONSTRAINED)
+    return command("tune", "--config", str(config), "--out", str(out), "--force", "--generations", "50000")
+
+
 def wait_for(proc, text, timeout=120):
     """Read stdout until a line holds ``text``."""
     start = time.time()
@@ -45,8 +56,7 @@ def test_ctrl_c_exits_130_with_one_line_and_leaves_the_folder_as_it_was(tmp_path
     out = tmp_path / "o"
     out.mkdir()
     (out / "result.json").write_text("earlier")  # replaced only by a finished run
-    # long enough that it cannot finish before the signal on a loaded machine (about 100 s)
-    proc = command("tune", "--out", str(out), "--force", "--generations", "50000")
+    proc = long_tune(tmp_path, out)
     wait_for(proc, "compiling first" if moment == "compile" else "[aca] generation")
     if moment == "compile":
         time.sleep(0.5)  # inside the compile
@@ -65,7 +75,7 @@ def test_sigterm_in_a_run_is_a_ctrl_c_exit_143_and_the_folder_as_it_was(tmp_path
     out = tmp_path / "o"
     out.mkdir()
     (out / "result.json").write_text("earlier")
-    proc = command("tune", "--out", str(out), "--force", "--generations", "50000")
+    proc = long_tune(tmp_path, out)
     wait_for(proc, "[aca] generation")
     for _ in range(times):
         proc.send_signal(signal.SIGTERM)
@@ -293,7 +303,7 @@ def test_ctrl_c_stops_a_study_after_a_batch_and_resume_finishes_it(tmp_path):
     study = tmp_path / "s.toml"
     study.write_text(
         "seeds = 20\nbatch = 2\n[base]\ngenerations = 4\nchunk = 4\npopulation = 8\n"
-        "[base.simulation]\nsteps = 100\n"
+        "[base.simulation]\nsteps = 100\n[base." + UNCONSTRAINED.lstrip("[")
     )
     out = tmp_path / "o"
     proc = command("study", str(study), "--out", str(out), "--cores", "1")

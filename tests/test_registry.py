@@ -65,7 +65,9 @@ def test_an_outside_optimiser_runs_as_any_other():
         + textwrap.dedent(
             """
             import numpy as np, wfjax
-            cfg = wfjax.TuneConfig(optimizer="random", population=16, generations=20, chunk=10)
+            # the unconstrained problem: the registry, not the margins' compile
+            cfg = wfjax.TuneConfig(optimizer="random", population=16, generations=20, chunk=10,
+                                   requirements=wfjax.RequirementsConfig.none())
             target = np.array([0.2, 0.4, 0.6], np.float32)
             result = wfjax.minimize(lambda g: jnp.sum((g - target) ** 2, axis=1), cfg)
             assert result.fitness < 0.05, result.fitness

@@ -34,7 +34,8 @@ STATE = (
 )
 # Two calls of an entry point.
 EVALUATE = (
-    "import numpy as np, wfjax; g = np.array([[0.3, 0.0, 0.3]]); c = wfjax.TuneConfig(); "
+    "import numpy as np, wfjax; g = np.array([[0.3, 0.0, 0.3]]); "
+    "c = wfjax.TuneConfig(requirements=wfjax.RequirementsConfig.none()); "
     "wfjax.evaluate(g, c); wfjax.evaluate(g, c); "
 )
 
@@ -54,12 +55,14 @@ def test_an_entry_point_turns_the_settings_on_before_jax_starts():
     assert out[1].strip() == "True" and out[2].strip() == "False"  # threefry unrolled
 
 
-@pytest.mark.parametrize("value", ["off", "0", "False"])
-def test_the_environment_switch_gives_plain_jax_silently(value):
-    proc = child("import wfjax; wfjax.use_cpu_cores(); " + EVALUATE + STATE, WFJAX_XLA=value)
+def test_the_environment_switch_gives_plain_jax_silently(monkeypatch):
+    proc = child("import wfjax; wfjax.use_cpu_cores(); " + EVALUATE + STATE, WFJAX_XLA="off")
     out = proc.stdout.split("|")
     assert out[0].strip() == "" and out[1].strip() == "False" and out[2].strip() == "True"
     assert "wfjax" not in proc.stderr
+    for value, off in [("0", True), ("False", True), (" no ", True), ("on", False), ("", False)]:
+        monkeypatch.setenv(xla.ENV_SWITCH, value)
+        assert xla.opted_out() == off, value
 
 
 def test_an_untested_jax_release_gets_plain_jax_and_one_warning():
