@@ -7,6 +7,9 @@ For each device count (each in its own process, since JAX fixes its devices at s
 - per step and per call: the fitness call the optimisers make, timed at 400 and 1600 steps for
   50 and 1000 candidates; the slope is the cost of one step of the whole batch, the intercept
   the cost of the call (dispatch, padding, collectives, the reduction back);
+- operations: what wfjax's compiled step computes per candidate (``step_operations``: the
+  arithmetic instructions of the fusions in the rollout loop's body, read from the compiled
+  HLO), and the floor of that count (``machine.floor_ms``);
 - against the floor (with numba, the ``bench`` extra): the exact peer (``exact_peer.py``, the
   same bits on as many threads as devices) timed the same way, interleaved with wfjax's calls,
   and the floor of its operation count (``machine.floor_ms``), per step of the batch;
@@ -96,6 +99,59 @@ def _fused_functions(text: str, frames: dict) -> dict:
     return out
 
 
+# instructions that move or reshape data, not arithmetic: not counted as operations
+_DATA = {
+    "parameter", "constant", "broadcast", "slice", "bitcast", "tuple", "get-tuple-element", "reshape",
+    "iota", "copy", "concatenate", "dynamic-slice", "dynamic-update-slice", "transpose", "pad",
+}  # fmt: skip
+
+
+def step_operations(text: str, steps: int) -> dict:
+    """Arithmetic operations per candidate-step of the rollout in a compiled module's text
+    (``compile().as_text()``): the instructions of every fusion in the body of the loop of
+    ``steps`` trips, conditionals' branches included, each elementwise instruction one (a
+    multiply and the add it feeds count two: LLVM contracts them into one FMA, so this is an
+    upper bound on what the CPU runs; the exact peer counts an FMA as one).
+
+    Returns:
+        ``total``, ``fusions`` (how many kernels a step runs), ``largest`` (the five largest
+        fusions' counts) and ``by_kind`` (operations by HLO opcode).
+    """
+    import collections
+
+    blocks = {}
+    for block in text.split("\n\n"):
+        m = re.match(r"\s*(?:ENTRY )?%(\S+) ", block)
+        if m:
+            blocks[m.group(1)] = block
+    body = next(
+        re.search(r"body=%([\w.\-]+)", line).group(1)
+        for line in text.splitlines()
+        if f'"known_trip_count":{{"n":"{steps}"}}' in line
+    )
+    kinds, sizes = collections.Counter(), []
+
+    def walk(name):
+        for line in blocks[name].splitlines()[1:]:
+            if " fusion(" in line and not re.search(r"= \w+\[\] fusion\(", line):  # not the loop's counter
+                fused = collections.Counter()
+                for inner in blocks[re.search(r"calls=%([\w.\-]+)", line).group(1)].splitlines()[1:]:
+                    m = re.search(r"= (?:\S+|\([^)]*\)) ([\w-]+)\(", inner)
+                    if m and m.group(1) not in _DATA:
+                        fused[m.group(1)] += 1
+                kinds.update(fused)
+                sizes.append(sum(fused.values()))
+            elif " conditional(" in line:
+                for branch in re.findall(r"%([\w.\-]+)", line.split("branch_computations=")[1].split("}")[0]):
+                    walk(branch)
+
+    walk(body)
+    return {
+        "total": sum(kinds.values()), "fusions": len(sizes), "largest": sorted(sizes, reverse=True)[:5],
+        "by_kind": dict(kinds.most_common()),
+    }  # fmt: skip
+
+
 def fusion_profile(obj, gains, args, calls: int = 3) -> dict:
     """Per-kernel time of one fitness call under ``jax.profiler`` (see the module docstring).
 
@@ -174,8 +230,9 @@ def measure(count: int) -> dict:
             obj, args = objective.nominal(c, batch=n, unrolled_cast=True)
             if steps == 400:
                 begin = time.perf_counter()
-                objective.fitness.lower(obj, gains, args).compile()
+                compiled = objective.fitness.lower(obj, gains, args).compile()
                 out[f"fitness_compile_s_{n}"] = time.perf_counter() - begin
+                out[f"step_operations_{n}"] = step_operations(compiled.as_text(), steps)
             calls[steps] = lambda o=obj, a=args, g=gains: objective.fitness(o, g, a).block_until_ready()
         peer = _exact_peer_calls(cfg, np.asarray(gains), count)
         ops = peer.pop("ops", None)
@@ -185,8 +242,11 @@ def measure(count: int) -> dict:
         out[f"per_step_us_{n}"] = 1000.0 * per_step
         out[f"per_candidate_step_ns_{n}"] = 1e6 * per_step / n
         out[f"per_call_ms_{n}"] = times[400] - 400 * per_step
+        wfjax_ops = out[f"step_operations_{n}"]["total"]
+        out[f"wfjax_floor_per_step_us_{n}"] = 1000.0 * floor_ms(wfjax_ops, n, 1, count)
         if ops:  # the exact peer's step the same way, and the floor of its operations
             peer_step = (times["peer 1600"] - times["peer 400"]) / 1200.0
+            out["exact_peer_operations"] = ops
             out[f"exact_peer_per_step_us_{n}"] = 1000.0 * peer_step
             out[f"floor_per_step_us_{n}"] = 1000.0 * floor_ms(ops, n, 1, count)
             out[f"wfjax_step_over_peer_{n}"] = per_step / peer_step
@@ -258,11 +318,19 @@ def main(argv=None):
         rows.append(_child("--child", str(count)))
         rows[-1]["fusions_1000"] = _child("--kernels", str(count), env=unhoisted)
     args.json.write_text(json.dumps(rows, indent=2) + "\n")
-    keys = [k for k in rows[0] if k not in ("devices", "fusions_1000")]
+    keys = [k for k in rows[0] if k not in ("devices", "fusions_1000") and not isinstance(rows[0][k], dict)]
     print("| quantity | " + " | ".join(f"{r['devices']} device(s)" for r in rows) + " |")
     print("|---|" + "---|" * len(rows))
     for k in keys:
         print(f"| {k} | " + " | ".join(f"{r[k]:.3g}" for r in rows) + " |")
+    for r in rows:
+        for n in (50, 1000):
+            ops = r[f"step_operations_{n}"]
+            print(
+                f"\nwfjax's compiled step, {n} candidates, {r['devices']} device(s): {ops['total']} "
+                f"operations per candidate-step in {ops['fusions']} kernels (largest {ops['largest']}); "
+                f"by kind: {ops['by_kind']}"
+            )
     for r in rows:
         print(
             f"\nKernels of one step, 1000 candidates, {r['devices']} device(s), the loop not hoisted"

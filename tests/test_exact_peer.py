@@ -1,4 +1,5 @@
-"""The benchmark's exact peer (benchmarks/exact_peer.py) gives the bits of ``wfjax.evaluate``.
+"""The benchmark's exact peer (benchmarks/exact_peer.py) gives the bits of ``wfjax.evaluate``,
+and the profile's operation count (benchmarks/profile.py) reads a compiled loop.
 
 Its plain-Python form (the numba kernel's own code, run without numba, with an exact fused
 multiply-add) on a short run from a start where the controller works from the first step, in
@@ -100,3 +101,21 @@ def test_the_peer_refuses_what_it_does_not_model():
         exact_peer.exact_params(dataclasses.replace(short(), simulation=euler))
     assert "unconstrained" in exact_peer.supported(wfjax.TuneConfig())  # the margins are a penalty
     assert exact_peer.supported(short()) is None
+
+
+def test_the_profiles_operation_count_reads_a_compiled_loop():
+    # benchmarks/profile.py counts what one trip of the rollout's loop computes per element:
+    # here a multiply, an add and a minimum (XLA turns the division by 2 into a multiply), and
+    # not the loop counter's add
+    import jax
+    import jax.numpy as jnp
+
+    path = Path(__file__).parent.parent / "benchmarks" / "profile.py"  # not the standard library's
+    spec = importlib.util.spec_from_file_location("wfjax_profile", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    step_operations = module.step_operations
+
+    step = jax.jit(lambda x: jax.lax.fori_loop(0, 7, lambda i, x: jnp.minimum(x * 3.0 + 1.0, x / 2.0), x))
+    ops = step_operations(step.lower(jnp.ones(64)).compile().as_text(), 7)
+    assert ops["by_kind"] == {"multiply": 2, "add": 1, "minimum": 1} and ops["total"] == 4
