@@ -487,3 +487,55 @@ def test_evaluate_scores_with_the_unrolled_cast_and_the_bits_of_the_reduction(mo
         reduction = wfjax.api._score(cfg, gains, None, wfjax.api._fitness_call)
         chex.assert_trees_all_equal(public, reduction)
     assert [layout.unrolled_cast for layout in seen] == [True, False] * 3
+    assert [layout.walls is not None for layout in seen] == [True, True, False, False, True, True]
+
+
+COURSES = {
+    "l_room": None,  # the default: two directions, divisions shared
+    "pentagon": ((0.0, 0.0), (230.0, 10.0), (260.0, 140.0), (120.0, 210.0), (-20.0, 120.0)),
+    "notched": ((0.0, 0.0), (150.0, 0.0), (150.0, 60.0), (100.0, 60.0), (100.0, 100.0), (0.0, 100.0)),
+}
+
+
+@pytest.mark.parametrize("course", list(COURSES))
+def test_the_walls_as_constants_give_the_bits_of_the_walls_as_arguments(course):
+    # objective.nominal compiles its one course's walls into the ray cast (Layout.walls:
+    # sensor.nearest_hit_constant_walls, fewer operations); a robust objective's courses
+    # differ, so its walls stay arguments. The same fitness bits, inside the rollout's loop
+    # (where LLVM fuses products into multiply-adds: a cast alone can agree where this does
+    # not), in one block (as the optimisers' calls have it) and, on the L room, in three.
+    cfg = dataclasses.replace(DEFAULT, requirements=wfjax.RequirementsConfig.none())
+    if COURSES[course]:
+        start = (60.0, 30.0, 0.05) if course == "pentagon" else (50.0, 20.0, 0.0)
+        geometry = dataclasses.replace(cfg.course, preset="custom", polygon=COURSES[course], start=start)
+        cfg = dataclasses.replace(cfg, course=geometry)
+    gains = np.random.default_rng(8).uniform(0.0, 1.5, (300, 3)).astype(np.float32)
+    for n in (48, 300) if course == "l_room" else (48,):
+        obj, args = objective.nominal(cfg, batch=n, unrolled_cast=True)
+        assert obj.layout.walls == wfjax.sim.sensor.constant_walls(args[0].wall_start, args[0].wall_vec)
+        assert obj.layout.walls is not None
+        plain = obj._replace(layout=obj.layout._replace(walls=None))
+        got, want = objective.fitness(obj, gains[:n], args), objective.fitness(plain, gains[:n], args)
+        chex.assert_trees_all_equal(got, want)
+        assert np.sum(np.asarray(want) < 100.0) > n // 4  # runs that follow the wall, not only crashes
+    if course == "l_room":
+        robust = dataclasses.replace(cfg, robust=dataclasses.replace(cfg.robust, samples=2))
+        assert objective.from_config(robust, unrolled_cast=True)[0].layout.walls is None
+
+
+def test_a_course_with_a_unit_step_keeps_its_walls_arguments():
+    # A wall (199, -1): as a constant XLA simplifies its product with -1 and LLVM fuses the
+    # other product instead; the bits change (every run here), so the walls stay arguments.
+    cfg = dataclasses.replace(DEFAULT, requirements=wfjax.RequirementsConfig.none())
+    polygon = ((0.0, 1.0), (199.0, 0.0), (200.0, 99.0), (101.0, 100.0), (99.0, 200.0), (1.0, 200.0))
+    cfg = dataclasses.replace(cfg, course=dataclasses.replace(cfg.course, preset="custom", polygon=polygon))
+    obj, args = objective.nominal(cfg, batch=48, unrolled_cast=True)
+    assert obj.layout.walls is None
+    start, vec = np.asarray(args[0].wall_start), np.asarray(args[0].wall_vec)
+    forced = obj._replace(
+        layout=obj.layout._replace(walls=tuple(map(tuple, np.hstack([start, vec]).tolist())))
+    )
+    gains = np.random.default_rng(0).uniform(0.0, 1.5, (48, 3)).astype(np.float32)
+    assert np.any(
+        np.asarray(objective.fitness(forced, gains, args)) != np.asarray(objective.fitness(obj, gains, args))
+    )

@@ -201,3 +201,78 @@ def test_unrolled_nearest_hit_equals_the_minimum_of_the_cast_bit_for_bit(preset,
         got = np.asarray(jax.jit(jax.vmap(unrolled))(*inputs))
     np.testing.assert_array_equal(got, want)
     assert np.sum(want[:200] < 80.0) > 50 and np.sum(want[200:] < 80.0) > 200  # hits, not only misses
+
+
+def _polygon_walls(points):
+    points = np.asarray(points, np.float64)
+    return np.stack([points, np.roll(points, -1, axis=0)], axis=1)  # (W, 2, 2): start, end
+
+
+PENTAGON = _polygon_walls([(0.0, 0.0), (230.0, 10.0), (260.0, 140.0), (120.0, 210.0), (-20.0, 120.0)])
+NOTCHED = _polygon_walls(
+    [(0.0, 0.0), (150.0, 0.0), (150.0, 60.0), (100.0, 60.0), (100.0, 100.0), (0.0, 100.0)]
+)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("course", ["l_room", "corridor", "pentagon", "notched"])
+def test_the_cast_with_constant_walls_gives_the_bits_of_the_cast_with_runtime_walls(course, dtype):
+    # sensor.nearest_hit_constant_walls drops the products with a wall's zero component and
+    # shares a division between walls whose directions are powers of two of each other (the
+    # L room: 2 directions, 6 walls); the pentagon has no zero component; of the notched
+    # room's parallel walls only two (-50 and -100 cm) are a power of two apart (150 / 50 is
+    # 3, the vertical 60 / 40 / 100 cm are not either): 5 classes. Random poses, rays aimed at
+    # the vertices, and rays exactly parallel to the axes (heading 0 with the 0 mount angle).
+    walls = {"pentagon": PENTAGON, "notched": NOTCHED}.get(course)
+    walls = np.asarray(preset_geometry(course, 20.0).walls if walls is None else walls, np.float64)
+    rng = np.random.default_rng(11)
+    lo, hi = walls.reshape(-1, 2).min(0) - 10.0, walls.reshape(-1, 2).max(0) + 10.0
+    origins = rng.uniform(lo, hi, (800, 2))
+    headings = rng.uniform(-math.pi, math.pi, 800)
+    angles = np.linspace(-3 * math.pi / 4, 0.0, 7)
+    vertices = np.unique(walls.reshape(-1, 2), axis=0)
+    aimed = vertices[rng.integers(0, len(vertices), 200)] - origins[:200]
+    headings[:200] = np.arctan2(aimed[:, 1], aimed[:, 0]) - angles[rng.integers(0, 7, 200)]
+    headings[200:260] = 0.0
+    headings[260:300] = math.pi / 2
+    with jax.enable_x64(dtype == np.float64):
+        start, vec = jnp.asarray(walls[:, 0], dtype), jnp.asarray(walls[:, 1] - walls[:, 0], dtype)
+        constants = _sensor.constant_walls(start, vec)
+        phi = jnp.asarray(headings[:, None] + angles[None, :], dtype)
+        x, y = jnp.asarray(origins, dtype).T
+        dir_x, dir_y = list(jnp.cos(phi).T), list(jnp.sin(phi).T)
+        runtime = jax.jit(lambda *a: _sensor.nearest_hit_unrolled(*a, start, vec, dtype(80.0)))
+        constant = jax.jit(lambda *a: _sensor.nearest_hit_constant_walls(*a, constants, dtype(80.0)))
+        want = np.asarray(runtime(x, y, dir_x, dir_y))
+        got = np.asarray(constant(x, y, dir_x, dir_y))
+        divisions = constant.lower(x, y, dir_x, dir_y).as_text().count(" stablehlo.divide ")
+    np.testing.assert_array_equal(got, want)
+    assert np.sum(want < 80.0) > 300  # hits, not only misses
+    classes = len(_sensor.wall_classes(constants))
+    assert classes == {"l_room": 2, "pentagon": 5, "notched": 5}.get(course, classes)
+    assert divisions == 7 * classes  # one per ray and class
+
+
+def test_a_unit_step_beside_another_component_keeps_the_walls_arguments():
+    # XLA turns x * 1 into x, and LLVM then fuses the other product: not the same bits
+    start = np.zeros((2, 2))
+    assert _sensor.constant_walls(start, np.array([[199.0, -1.0], [0.0, 100.0]])) is None
+    assert _sensor.constant_walls(start, np.array([[1.0, 0.0], [0.0, -1.0]])) is not None  # alone: dropped
+
+
+def test_walls_share_a_division_only_where_it_is_exact():
+    ratio = _sensor._power_of_two_ratio
+    assert ratio((-100.0, 0.0), (200.0, 0.0)) == -0.5
+    assert ratio((25.0, 50.0), (100.0, 200.0)) == 0.25
+    assert ratio((200.0, 0.0), (100.0, 0.0)) is None  # the representative is the longer
+    assert ratio((100.0, 0.0), (150.0, 0.0)) is None  # 2/3: not a power of two
+    assert ratio((50.0, 50.0), (100.0, 50.0)) is None  # not parallel
+    assert ratio((0.0, 50.0), (50.0, 0.0)) is None
+    l_room = _sensor.constant_walls(
+        np.asarray(L_ROOM)[:, 0], np.asarray(L_ROOM)[:, 1] - np.asarray(L_ROOM)[:, 0]
+    )
+    classes = _sensor.wall_classes(l_room)
+    assert sorted(len(m) for m in classes.values()) == [3, 3]
+    for rep, members in classes.items():  # the longest of each direction represents it
+        length = math.hypot(*l_room[rep][2:])
+        assert all(math.hypot(*l_room[w][2:]) <= length for w, _ in members)

@@ -106,7 +106,10 @@ class Objective(NamedTuple):
         Candidates are independent, so each one's gradient is the vector-Jacobian product of
         the batch with a vector of ones.
         """
-        value, pullback = jax.vjp(lambda g: self.fitness(g, args), gains)
+        # the walls as runtime arguments: the constant-wall cast has the same values, but its
+        # shared divisions would compute the derivative in another order
+        plain = self._replace(layout=self.layout._replace(walls=None))
+        value, pullback = jax.vjp(lambda g: plain.fitness(g, args), gains)
         (grad,) = pullback(jnp.ones_like(value))
         return value, jnp.where(jnp.isfinite(grad), grad, 0.0)
 
@@ -203,7 +206,7 @@ def nominal(cfg, key=None, batch: int | None = None, unrolled_cast: bool = False
     if key is None:
         x64 = jax.config.jax_enable_x64
         key = _default_key(cfg.sensor.noise_seed, x64, devices.device_count(), count)
-    layout = sim.layout.choose(unrolled_cast)
+    layout = sim.layout.choose(unrolled_cast, params)  # one course: its walls as the cast's constants
     objective = Objective("nominal", static, layout, devices=count, requirements=_requirements(cfg))
     return objective, (params, key)
 

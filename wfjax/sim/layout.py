@@ -8,8 +8,9 @@ conditional (whose result XLA keeps in memory). A GPU gets the batch whole. Ever
 tested bit for bit against the plain ``vmap(rollout)`` (tests/test_rollout.py).
 
 The choice is a ``Layout`` (``wfjax.sim.params``), made once by ``choose`` when an objective is
-built (``wfjax.objective``) from the backend and the plan's ``unrolled_cast``; the physics sees
-it only through ``Layout.kept``.
+built (``wfjax.objective``) from the backend, the plan's ``unrolled_cast`` and, for one course,
+its walls; the physics sees it only through ``Layout.kept`` and the cast's constant walls
+(``Layout.walls``).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from wfjax.sim import sensor as _sensor
 from wfjax.sim.params import Layout, RolloutStatic, SimParams
 from wfjax.sim.rollout import Summary, _heading_cs, _parts
 
@@ -40,11 +42,15 @@ UNROLLED_PAIRS = 64
 LANES = 8
 
 
-def choose(unrolled_cast: bool = False) -> Layout:
+def choose(unrolled_cast: bool = False, params: SimParams | None = None) -> Layout:
     """The layout for the backend JAX runs on (read here, in Python, once per objective): the
-    CPU one there, else the plain one. ``unrolled_cast``: ``Layout.unrolled_cast`` (on a CPU)."""
+    CPU one there, else the plain one. ``unrolled_cast``: ``Layout.unrolled_cast`` (on a CPU).
+    ``params``: the one course every rollout of the objective runs (concrete): its walls
+    become the cast's constants (``Layout.walls``, on a CPU)."""
     cpu = jax.default_backend() == "cpu"  # a GPU would read each conditional's predicate back
-    return Layout(cpu=cpu, unrolled_cast=cpu and unrolled_cast)
+    walls = _sensor.constant_walls(params.wall_start, params.wall_vec) if cpu and params is not None else None
+    # (None also where the walls cannot be constants with the same bits: constant_walls)
+    return Layout(cpu=cpu, unrolled_cast=cpu and unrolled_cast, walls=walls)
 
 
 def block_size(n: int, dtype) -> int:

@@ -106,10 +106,15 @@ class Layout(NamedTuple):
         unrolled_cast: with ``cpu``, a batch of one block also casts its rays pair by pair over
             the batch (larger batches always do): faster per step, a little longer to compile;
             the optimisers' calls (``wfjax.plan.Plan.unrolled_cast``).
+        walls: the course's walls as compile-time constants (``sensor.constant_walls``) for
+            the ray cast pair by pair (``sensor.nearest_hit_constant_walls``: the same bits,
+            fewer operations); they must be the walls of the ``SimParams`` the rollouts get.
+            None: the walls are read from the ``SimParams`` (a robust study's courses differ).
     """
 
     cpu: bool = False
     unrolled_cast: bool = False
+    walls: tuple | None = None
 
     def kept(self, t, fn):
         """``fn`` computed so that XLA keeps its results in memory, in a step whose index ``t``

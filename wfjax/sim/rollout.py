@@ -328,6 +328,8 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool, layout: Layou
         dir_x = [cos_heading * c - sin_heading * s for c, s in rays]
         dir_y = [sin_heading * c + cos_heading * s for c, s in rays]
         x, y = ray_origin(x, y, cos_heading, sin_heading)
+        if layout.walls is not None:  # the same bits, with the walls as constants
+            return _sensor.nearest_hit_constant_walls(x, y, dir_x, dir_y, layout.walls, p.max_range)
         return _sensor.nearest_hit_unrolled(x, y, dir_x, dir_y, p.wall_start, p.wall_vec, p.max_range)
 
     dist0, along0 = _sensor.wall_distances_squared(x0, y0, p.wall_start, p.wall_vec, p.wall_inv_len2)

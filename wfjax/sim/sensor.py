@@ -7,6 +7,7 @@ Masked like MuJoCo MJX's ray code: divisions are made safe, misses become
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 _PARALLEL_EPS = 1e-9
 
@@ -98,6 +99,110 @@ def nearest_hit_unrolled(x, y, dir_x, dir_y, wall_start, wall_vec, max_range):
         dx, dy = dir_x[r], dir_y[r]
         for wx, wy, sx, sy, along_ray in walls:
             best = jnp.minimum(best, _hit_distance(wx, wy, dx, dy, sx, sy, along_ray))
+    return best
+
+
+def constant_walls(wall_start, wall_vec) -> tuple | None:
+    """A course's walls as compile-time constants for ``nearest_hit_constant_walls``: per
+    wall ``(ax, ay, sx, sy)`` (start and direction, cm) as Python floats, exactly the numbers
+    of the (num_walls, 2) arrays (host arrays, or concrete device arrays).
+
+    None for a course with a direction component of +-1 beside a nonzero one (a map's
+    one-cell steps): XLA's simplifier turns ``x * 1`` into ``x``, and the product that LLVM
+    then fuses into a multiply-add is another one, so the cast would round differently from
+    the cast with the walls as arguments."""
+    start, vec = np.asarray(wall_start), np.asarray(wall_vec)
+    if np.any((np.abs(vec) == 1) & (vec[:, ::-1] != 0)):
+        return None
+    return tuple(tuple(float(v) for v in (*start[w], *vec[w])) for w in range(start.shape[0]))
+
+
+def _power_of_two_ratio(vec, rep) -> float | None:
+    """k with ``vec == k * rep`` exactly, k a signed power of two with |k| <= 1; else None."""
+    if any((a == 0) != (b == 0) for a, b in zip(vec, rep, strict=True)):
+        return None
+    ratios = {a / b for a, b in zip(vec, rep, strict=True) if b != 0}
+    if len(ratios) != 1:
+        return None
+    k = ratios.pop()
+    exact = all(a == k * b for a, b in zip(vec, rep, strict=True))
+    return k if exact and 0 < abs(k) <= 1 and np.frexp(abs(k))[0] == 0.5 else None
+
+
+def wall_classes(walls: tuple) -> dict:
+    """The walls grouped by direction: ``{representative: [(wall, k), ...]}`` with each wall's
+    direction exactly ``k`` times its representative's, k a signed power of two, |k| <= 1
+    (the representative is the longest of its class; it is its own member with k = 1)."""
+    longest_first = sorted(range(len(walls)), key=lambda w: -(walls[w][2] ** 2 + walls[w][3] ** 2))
+    classes: dict[int, list] = {}
+    for w in longest_first:
+        rep = next((r for r in classes if _power_of_two_ratio(walls[w][2:], walls[r][2:]) is not None), None)
+        if rep is None:
+            classes[w] = [(w, 1.0)]
+        else:
+            classes[rep].append((w, _power_of_two_ratio(walls[w][2:], walls[rep][2:])))
+    return classes
+
+
+def _times(a, c: float):
+    """``a * c`` for a constant ``c``; None for 0 (the product dropped)."""
+    return None if c == 0 else a * c
+
+
+def _cross_constant(ax, ay, bx: float, by: float):
+    """``cross2(ax, ay, bx, by)`` for a constant b: the products with a zero component of b
+    dropped (the same number, but for the sign of a zero, which no result depends on)."""
+    left, right = _times(ax, by), _times(ay, bx)
+    if right is None:
+        return left if left is not None else jnp.zeros_like(ax)
+    return -right if left is None else left - right
+
+
+def nearest_hit_constant_walls(x, y, dir_x, dir_y, walls: tuple, max_range):
+    """``nearest_hit_unrolled`` with the walls as compile-time constants (``constant_walls``):
+    the same result bit for bit, with fewer operations. The products with a wall's zero
+    component are dropped, and the walls of a direction class (``wall_classes``) share one
+    division per ray: for a wall whose direction is ``k`` times its class's, ``k`` a power of
+    two, the cross product of ray and wall is exactly ``k`` times the class's (``k d``), its
+    inverse exactly ``(1 / k) (1 / d)``, and "parallel" ``|d| < eps / |k|``. With |k| <= 1 a
+    wall that is not parallel has a representative that is not parallel either, so the
+    representative's guarded division serves it (finite where masked, for the gradient).
+    On the L room: 14 divisions per step for its 42 ray-wall pairs.
+
+    Args:
+        x, y: robot positions (any shape), cm. dir_x, dir_y: sequences of num_rays arrays
+            shaped like ``x``: unit ray directions. walls: ``constant_walls`` of the course.
+        max_range: () cm.
+
+    Returns:
+        The shortest range (shaped like ``x``), cm.
+    """
+    dtype = jnp.result_type(x)
+    eps = np.asarray(_PARALLEL_EPS, dtype)  # eps / |k| below: exact, on the host
+    tolerance = 64 * jnp.finfo(dtype).eps
+    relative = []
+    for ax, ay, sx, sy in walls:
+        wx, wy = ax - x, ay - y
+        relative.append((wx, wy, _cross_constant(wx, wy, sx, sy)))
+    classes = wall_classes(walls)
+    member = {w: (rep, k) for rep, members in classes.items() for w, k in members}
+    best = max_range
+    for dx, dy in zip(dir_x, dir_y, strict=True):
+        shared = {}
+        for rep in classes:
+            denom = _cross_constant(dx, dy, walls[rep][2], walls[rep][3])
+            size = jnp.abs(denom)
+            shared[rep] = size, 1.0 / jnp.where(size < eps, 1.0, denom)
+        for w, (wx, wy, along_ray) in enumerate(relative):  # the order of nearest_hit_unrolled
+            rep, k = member[w]
+            size, inverse = shared[rep]
+            if k != 1:
+                inverse = inverse * (1.0 / k)
+            parallel = size < (eps if k == 1 else eps / abs(k))
+            t = along_ray * inverse
+            u = cross2(wx, wy, dx, dy) * inverse
+            hit = (~parallel) & (t >= 0.0) & (u >= -tolerance) & (u <= 1.0 + tolerance)
+            best = jnp.minimum(best, jnp.where(hit, t, jnp.inf))
     return best
 
 
