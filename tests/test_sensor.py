@@ -169,6 +169,19 @@ def test_rays_through_every_vertex_are_never_misses(preset, dtype):
             np.testing.assert_allclose(got, distance, rtol=1e-4)
 
 
+def poses(walls, rng, n):
+    """n random origins around the walls (W, 2, 2) and headings, the first 200 turned so that
+    one of the 7 mount angles aims exactly at a vertex (the watertight tolerance's cases)."""
+    lo, hi = walls.reshape(-1, 2).min(0) - 10.0, walls.reshape(-1, 2).max(0) + 10.0
+    origins = rng.uniform(lo, hi, (n, 2))
+    headings = rng.uniform(-math.pi, math.pi, n)
+    angles = np.linspace(-3 * math.pi / 4, 0.0, 7)
+    vertices = np.unique(walls.reshape(-1, 2), axis=0)
+    aimed = vertices[rng.integers(0, len(vertices), 200)] - origins[:200]
+    headings[:200] = np.arctan2(aimed[:, 1], aimed[:, 0]) - angles[rng.integers(0, 7, 200)]
+    return origins, headings, angles
+
+
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 @pytest.mark.parametrize("preset", ["rectangle", "l_room", "corridor"])
 def test_unrolled_nearest_hit_equals_the_minimum_of_the_cast_bit_for_bit(preset, dtype):
@@ -176,16 +189,8 @@ def test_unrolled_nearest_hit_equals_the_minimum_of_the_cast_bit_for_bit(preset,
     # everything else takes the minimum of cast_ray_directions: a result must not depend on
     # which. Random poses, plus rays aimed exactly at every vertex (the watertight tolerance's
     # cases), vmapped as in the rollout.
-    geo = preset_geometry(preset, 20.0)
-    walls = np.asarray(geo.walls, np.float64)
-    rng = np.random.default_rng(7)
-    lo, hi = walls.reshape(-1, 2).min(0) - 10.0, walls.reshape(-1, 2).max(0) + 10.0
-    origins = rng.uniform(lo, hi, (600, 2))
-    headings = rng.uniform(-math.pi, math.pi, 600)
-    angles = np.linspace(-3 * math.pi / 4, 0.0, 7)
-    vertices = np.unique(walls.reshape(-1, 2), axis=0)
-    aimed = vertices[rng.integers(0, len(vertices), 200)] - origins[:200]
-    headings[:200] = np.arctan2(aimed[:, 1], aimed[:, 0]) - angles[rng.integers(0, 7, 200)]
+    walls = np.asarray(preset_geometry(preset, 20.0).walls, np.float64)
+    origins, headings, angles = poses(walls, np.random.default_rng(7), 600)
     with jax.enable_x64(dtype == np.float64):
         phi = jnp.asarray(headings[:, None] + angles[None, :], dtype)
         args = (jnp.asarray(walls[:, 0], dtype), jnp.asarray(walls[:, 1] - walls[:, 0], dtype), dtype(80.0))
@@ -225,14 +230,7 @@ def test_the_cast_with_constant_walls_gives_the_bits_of_the_cast_with_runtime_wa
     # the vertices, and rays exactly parallel to the axes (heading 0 with the 0 mount angle).
     walls = {"pentagon": PENTAGON, "notched": NOTCHED}.get(course)
     walls = np.asarray(preset_geometry(course, 20.0).walls if walls is None else walls, np.float64)
-    rng = np.random.default_rng(11)
-    lo, hi = walls.reshape(-1, 2).min(0) - 10.0, walls.reshape(-1, 2).max(0) + 10.0
-    origins = rng.uniform(lo, hi, (800, 2))
-    headings = rng.uniform(-math.pi, math.pi, 800)
-    angles = np.linspace(-3 * math.pi / 4, 0.0, 7)
-    vertices = np.unique(walls.reshape(-1, 2), axis=0)
-    aimed = vertices[rng.integers(0, len(vertices), 200)] - origins[:200]
-    headings[:200] = np.arctan2(aimed[:, 1], aimed[:, 0]) - angles[rng.integers(0, 7, 200)]
+    origins, headings, angles = poses(walls, np.random.default_rng(11), 800)
     headings[200:260] = 0.0
     headings[260:300] = math.pi / 2
     with jax.enable_x64(dtype == np.float64):
