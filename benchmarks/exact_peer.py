@@ -292,7 +292,9 @@ class _Writer:
 
 
 def _power_of_two_ratio(vec, rep) -> float | None:
-    """k with ``vec == k * rep`` exactly and k a signed power of two, else None."""
+    """k with ``vec == k * rep`` exactly and k a signed power of two, else None. (The peer's own:
+    wfjax's ``sensor.wall_classes`` keeps |k| <= 1 for its guarded division, which the peer,
+    never differentiated, does not need; the peer takes no code from wfjax's model.)"""
     for a, b in zip(vec, rep, strict=True):
         if (a == 0) != (b == 0):
             return None

@@ -133,9 +133,12 @@ def precision_scope(cfg):
 
 @functools.lru_cache(maxsize=32)
 def _nominal_args(course, robot, sensor, controller, simulation, dtype, num_devices, count):
+    """(params placed on ``count`` devices, static, the walls as the cast's constants
+    (``sim.sensor.constant_walls``, read once here, not per call))."""
     del num_devices  # part of the key: arrays are placed on ``count`` of them
     params, static = sim.sim_params(_SimView(course, robot, sensor, controller, simulation), dtype)
-    return devices.replicate(params, count), static
+    walls = sim.sensor.constant_walls(params.wall_start, params.wall_vec)
+    return devices.replicate(params, count), static, walls
 
 
 @functools.lru_cache(maxsize=16)
@@ -193,7 +196,7 @@ def nominal(cfg, key=None, batch: int | None = None, unrolled_cast: bool = False
     they share the minimum's derivative out differently: ``tune`` leaves it off for optimisers
     that use the gradient."""
     count = devices.batch_devices(batch)
-    params, static = _nominal_args(
+    params, static, walls = _nominal_args(
         cfg.course,
         cfg.robot,
         cfg.sensor,
@@ -206,7 +209,7 @@ def nominal(cfg, key=None, batch: int | None = None, unrolled_cast: bool = False
     if key is None:
         x64 = jax.config.jax_enable_x64
         key = _default_key(cfg.sensor.noise_seed, x64, devices.device_count(), count)
-    layout = sim.layout.choose(unrolled_cast, params)  # one course: its walls as the cast's constants
+    layout = sim.layout.choose(unrolled_cast, walls)  # one course: its walls as the cast's constants
     objective = Objective("nominal", static, layout, devices=count, requirements=_requirements(cfg))
     return objective, (params, key)
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from wfjax.sim import sensor as _sensor
 from wfjax.sim.params import Layout, RolloutStatic, SimParams
 from wfjax.sim.rollout import Summary, _heading_cs, _parts
 
@@ -42,15 +41,13 @@ UNROLLED_PAIRS = 64
 LANES = 8
 
 
-def choose(unrolled_cast: bool = False, params: SimParams | None = None) -> Layout:
+def choose(unrolled_cast: bool = False, walls: tuple | None = None) -> Layout:
     """The layout for the backend JAX runs on (read here, in Python, once per objective): the
     CPU one there, else the plain one. ``unrolled_cast``: ``Layout.unrolled_cast`` (on a CPU).
-    ``params``: the one course every rollout of the objective runs (concrete): its walls
-    become the cast's constants (``Layout.walls``, on a CPU)."""
+    ``walls``: ``sensor.constant_walls`` of the one course every rollout of the objective
+    runs, the cast's constants on a CPU (``Layout.walls``)."""
     cpu = jax.default_backend() == "cpu"  # a GPU would read each conditional's predicate back
-    walls = _sensor.constant_walls(params.wall_start, params.wall_vec) if cpu and params is not None else None
-    # (None also where the walls cannot be constants with the same bits: constant_walls)
-    return Layout(cpu=cpu, unrolled_cast=cpu and unrolled_cast, walls=walls)
+    return Layout(cpu=cpu, unrolled_cast=cpu and unrolled_cast, walls=walls if cpu else None)
 
 
 def block_size(n: int, dtype) -> int:
