@@ -1,6 +1,7 @@
 """The rollout and evaluate against the NumPy reference, closed forms and orderings."""
 
 import dataclasses
+import importlib
 import math
 
 import chex
@@ -539,3 +540,42 @@ def test_a_course_with_a_unit_step_keeps_its_walls_arguments():
     assert np.any(
         np.asarray(objective.fitness(forced, gains, args)) != np.asarray(objective.fitness(obj, gains, args))
     )
+
+
+@pytest.mark.parametrize("course", ["l_room", "notched", "corridor"])
+def test_the_wall_geometry_one_wall_at_a_time_gives_the_bits_of_the_reductions(course, monkeypatch):
+    # The step's true wall distance, followed wall (its arc position and direction) and nearest
+    # wall end are computed one wall at a time on courses of at most UNROLLED_WALLS walls
+    # (vectorised over the batch; the reductions are a scalar loop per candidate on a CPU):
+    # every field of the Summary the same bits, progress and the straights' measures included,
+    # in the programs wfjax.summarize and the optimisers compile. (Not in every program: with
+    # the scenario's parameters folded in as constants, which no wfjax call compiles, 20% of
+    # the runs' progress differed in the last bit; the reduction's scalar code rounds otherwise.)
+    cfg = DEFAULT
+    if course == "notched":
+        geometry = dataclasses.replace(
+            cfg.course, preset="custom", polygon=COURSES[course], start=(50.0, 20.0, 0.0)
+        )
+        cfg = dataclasses.replace(cfg, course=geometry)
+    elif course == "corridor":
+        cfg = dataclasses.replace(cfg, course=wfjax.CourseConfig(preset="corridor"))
+    gains = np.random.default_rng(9).uniform(0.0, 1.5, (48, 3)).astype(np.float32)
+    gains[3] = np.inf
+    obj, args = objective.nominal(cfg, batch=48, unrolled_cast=True)
+    physics = importlib.import_module("wfjax.sim.rollout")  # wfjax.sim.rollout is the function
+    assert args[0].wall_start.shape[0] <= physics.UNROLLED_WALLS
+    plain = objective.nominal(cfg, batch=48)[0].layout  # wfjax.summarize's: the cast's reduction
+
+    def programs():  # fresh jits: traced with the module's UNROLLED_WALLS of the moment
+        run = lambda g, a: objective.summaries(g, a[0], obj.static, a[1], plain)  # noqa: E731
+        summary = jax.jit(run, compiler_options=xla.one_shot_options())(gains, args)
+        fitness = jax.jit(obj.fitness)(gains, args)
+        return (summary, fitness), str(jax.make_jaxpr(run)(gains, args)).count("argmin")
+
+    unrolled, argmins = programs()  # the start's followed wall is an argmin: outside the loop
+    monkeypatch.setattr(physics, "UNROLLED_WALLS", 0)
+    reduced, more = programs()
+    assert more > argmins
+    chex.assert_trees_all_equal(unrolled, reduced)
+    progress = np.asarray(reduced[0].progress)
+    assert (progress > 100.0).sum() > 10 and np.asarray(reduced[0].straight_steps)[progress > 100.0].min() > 0

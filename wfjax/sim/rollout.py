@@ -146,6 +146,23 @@ def worst_fitness(p: SimParams, static: RolloutStatic):
     return jnp.sqrt(worst) if static.objective == "rmse" else worst
 
 
+# Courses of at most this many walls compute the step's wall geometry (true distance, the
+# followed wall, the nearest wall end) one wall at a time (``_parts``' ``geometry``): every
+# operation elementwise over the batch, which XLA's CPU backend vectorises over candidates,
+# where a reduction over the walls is a scalar loop per candidate. The same numbers; larger
+# courses (maps) keep the reductions, whose code does not grow with the walls.
+UNROLLED_WALLS = 16
+
+
+def _least(values):
+    """``jnp.min`` of a list of equally shaped arrays, as a tree of ``jnp.minimum``."""
+    values = list(values)
+    while len(values) > 1:
+        pairs = [jnp.minimum(a, b) for a, b in zip(values[::2], values[1::2], strict=False)]
+        values = pairs + values[len(pairs) * 2 :]
+    return values[0]
+
+
 def _nearest_followed(distance, p: SimParams):
     """(num_walls,) one-hot of the followed wall closest to the robot (``distance`` may be squared)."""
     masked = jnp.where(p.followed > 0, distance, jnp.inf)
@@ -363,6 +380,36 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool, layout: Layou
     wall_direction = jnp.arctan2(p.wall_vec[:, 1], p.wall_vec[:, 0])
     clearance_sq = jnp.asarray(STRAIGHT_CLEARANCE * STRAIGHT_CLEARANCE, dtype)
 
+    def geometry(x, y):
+        """(squared distance to the nearest wall cm^2, arc position on the nearest followed
+        wall cm, that wall's direction rad, squared distance to the nearest wall end cm^2)."""
+        if p.wall_start.shape[0] > UNROLLED_WALLS:
+            distance_sq, along = _sensor.wall_distances_squared(
+                x, y, p.wall_start, p.wall_vec, p.wall_inv_len2
+            )
+            nearest = _nearest_followed(distance_sq, p)
+            arc, direction = _arc_position(nearest, along, p), jnp.sum(nearest * wall_direction)
+            end_sq = jnp.min((x - wall_ends[:, 0]) ** 2 + (y - wall_ends[:, 1]) ** 2)
+            return jnp.min(distance_sq), arc, direction, end_sq
+        # One wall at a time: wall_distances_squared's operations per wall, the minimum as a
+        # tree, the argmin of _nearest_followed as a chain of selects (the first of equals;
+        # with every followed distance inf, wall 0, as argmin), and the one-hot sums of
+        # _arc_position and the heading as the selected wall's term itself (a sum of one term
+        # and zeros is that term).
+        distance_sq, along = _sensor.wall_distances_squared(x, y, p.wall_start, p.wall_vec, p.wall_inv_len2)
+        arc_all = p.wall_arc + along * p.wall_len
+        squares = [distance_sq[w] for w in range(p.wall_start.shape[0])]
+        arcs = [arc_all[w] for w in range(p.wall_start.shape[0])]
+        masked = [jnp.where(p.followed[w] > 0, d, jnp.inf) for w, d in enumerate(squares)]
+        best, arc, direction = masked[0], arcs[0], wall_direction[0]
+        for w in range(1, len(masked)):
+            closer = masked[w] < best
+            best = jnp.where(closer, masked[w], best)
+            arc = jnp.where(closer, arcs[w], arc)
+            direction = jnp.where(closer, wall_direction[w], direction)
+        ends = [(x - wall_ends[k, 0]) ** 2 + (y - wall_ends[k, 1]) ** 2 for k in range(wall_ends.shape[0])]
+        return _least(squares), arc, direction, _least(ends)
+
     def init(gains):  # invalid gains (NaN, inf) run as zeros and score the worst fitness
         valid = jnp.all(jnp.isfinite(gains))
         return jnp.where(valid, gains, 0.0), valid, carry0
@@ -373,13 +420,9 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool, layout: Layou
 
     def step(gains, carry: _Carry, t, observation):
         ranges, shortest = observation
-        distance_sq, along = _sensor.wall_distances_squared(
-            carry.x, carry.y, p.wall_start, p.wall_vec, p.wall_inv_len2
-        )
-        wall_distance = jnp.sqrt(jnp.min(distance_sq))
+        least_sq, arc, followed_direction, end_sq = geometry(carry.x, carry.y)
+        wall_distance = jnp.sqrt(least_sq)
         alive = carry.alive & (wall_distance > p.body_radius)
-        nearest = _nearest_followed(distance_sq, p)
-        arc = _arc_position(nearest, along, p)
         # Along the followed wall, but never more than the robot drove: where the nearest wall
         # changes (an inner corner) the closest point jumps ahead of the robot.
         chord = jnp.sqrt((carry.x - carry.previous[0]) ** 2 + (carry.y - carry.previous[1]) ** 2)
@@ -423,10 +466,9 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool, layout: Layou
         effort = carry.effort + live * u * u
         step_cost = error_cost + p.effort_weight * u * u if static.effort else error_cost
         true_error = wall_distance - p.setpoint
-        end_sq = jnp.min((carry.x - wall_ends[:, 0]) ** 2 + (carry.y - wall_ends[:, 1]) ** 2)
         straight = (alive & (end_sq > clearance_sq)).astype(dtype)
         clamped = jnp.abs(u) >= p.output_limit * (1.0 - CLAMP_TOLERANCE)
-        heading = jnp.remainder(carry.theta - jnp.sum(nearest * wall_direction) + jnp.pi, 2 * jnp.pi) - jnp.pi
+        heading = jnp.remainder(carry.theta - followed_direction + jnp.pi, 2 * jnp.pi) - jnp.pi
         new = _Carry(
             x,
             y,

@@ -166,8 +166,13 @@ def nearest_hit_constant_walls(x, y, dir_x, dir_y, walls: tuple, max_range):
     two, the cross product of ray and wall is exactly ``k`` times the class's (``k d``), its
     inverse exactly ``(1 / k) (1 / d)``, and "parallel" ``|d| < eps / |k|``. With |k| <= 1 a
     wall that is not parallel has a representative that is not parallel either, so the
-    representative's guarded division serves it (finite where masked, for the gradient).
-    On the L room: 14 divisions per step for its 42 ray-wall pairs.
+    representative's division serves it. On the L room: 14 divisions per step for its 42
+    ray-wall pairs. Never differentiated (gradients take the walls as arguments), so the
+    division is not guarded: where a ray is parallel it gives inf or NaN, which the hit test
+    masks. The minimum is a chain of ``where(hit & (t < best), t, best)`` (a compare and a
+    select per pair; ``jnp.minimum`` is NaN-propagating, five instructions on AVX2): a hit's
+    ``t`` is never NaN (``t >= 0``), so the two differ only in the sign of a zero range,
+    which no result depends on (the PID reads range minus setpoint).
 
     Args:
         x, y: robot positions (any shape), cm. dir_x, dir_y: sequences of num_rays arrays
@@ -192,7 +197,7 @@ def nearest_hit_constant_walls(x, y, dir_x, dir_y, walls: tuple, max_range):
         for rep in classes:
             denom = _cross_constant(dx, dy, walls[rep][2], walls[rep][3])
             size = jnp.abs(denom)
-            shared[rep] = size, 1.0 / jnp.where(size < eps, 1.0, denom)
+            shared[rep] = size, 1.0 / denom  # inf or huge where parallel: masked by the hit test
         for w, (wx, wy, along_ray) in enumerate(relative):  # the order of nearest_hit_unrolled
             rep, k = member[w]
             size, inverse = shared[rep]
@@ -202,7 +207,7 @@ def nearest_hit_constant_walls(x, y, dir_x, dir_y, walls: tuple, max_range):
             t = along_ray * inverse
             u = cross2(wx, wy, dx, dy) * inverse
             hit = (~parallel) & (t >= 0.0) & (u >= -tolerance) & (u <= 1.0 + tolerance)
-            best = jnp.minimum(best, jnp.where(hit, t, jnp.inf))
+            best = jnp.where(hit & (t < best), t, best)
     return best
 
 
@@ -218,11 +223,19 @@ def wall_distances_squared(x, y, wall_start, wall_vec, wall_inv_len2):
         distance_sq: (num_walls,) cm^2; along: (num_walls,) clamped position of the
         closest point along each wall, 0..1.
     """
-    rx = x - wall_start[:, 0]
-    ry = y - wall_start[:, 1]
-    along = jnp.clip((rx * wall_vec[:, 0] + ry * wall_vec[:, 1]) * wall_inv_len2, 0.0, 1.0)
-    ex = rx - along * wall_vec[:, 0]
-    ey = ry - along * wall_vec[:, 1]
+    return segment_distance_squared(
+        x, y, wall_start[:, 0], wall_start[:, 1], wall_vec[:, 0], wall_vec[:, 1], wall_inv_len2
+    )
+
+
+def segment_distance_squared(x, y, ax, ay, sx, sy, inv_len2):
+    """``wall_distances_squared`` for walls given by their components (arrays that broadcast
+    with ``x``): start (ax, ay) cm, direction (sx, sy) cm, 1 / |s|^2 1/cm^2."""
+    rx = x - ax
+    ry = y - ay
+    along = jnp.clip((rx * sx + ry * sy) * inv_len2, 0.0, 1.0)
+    ex = rx - along * sx
+    ey = ry - along * sy
     return ex * ex + ey * ey, along
 
 
