@@ -383,32 +383,29 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool, layout: Layou
     def geometry(x, y):
         """(squared distance to the nearest wall cm^2, arc position on the nearest followed
         wall cm, that wall's direction rad, squared distance to the nearest wall end cm^2)."""
-        if p.wall_start.shape[0] > UNROLLED_WALLS:
-            distance_sq, along = _sensor.wall_distances_squared(
-                x, y, p.wall_start, p.wall_vec, p.wall_inv_len2
-            )
+        distance_sq, along = _sensor.wall_distances_squared(x, y, p.wall_start, p.wall_vec, p.wall_inv_len2)
+        num_walls = p.wall_start.shape[0]
+        if num_walls > UNROLLED_WALLS:
             nearest = _nearest_followed(distance_sq, p)
             arc, direction = _arc_position(nearest, along, p), jnp.sum(nearest * wall_direction)
             end_sq = jnp.min((x - wall_ends[:, 0]) ** 2 + (y - wall_ends[:, 1]) ** 2)
             return jnp.min(distance_sq), arc, direction, end_sq
-        # One wall at a time: wall_distances_squared's operations per wall, the minimum as a
-        # tree, the argmin of _nearest_followed as a chain of selects (the first of equals;
-        # with every followed distance inf, wall 0, as argmin), and the one-hot sums of
-        # _arc_position and the heading as the selected wall's term itself (a sum of one term
-        # and zeros is that term).
-        distance_sq, along = _sensor.wall_distances_squared(x, y, p.wall_start, p.wall_vec, p.wall_inv_len2)
+        # The same reductions one wall at a time: the minimum as a tree, the argmin of
+        # _nearest_followed as a chain of selects (the first of equals; with every followed
+        # distance inf, wall 0, as argmin), and the one-hot sums of _arc_position and the
+        # heading as the selected wall's term itself (a sum of one term and zeros is that
+        # term). The per-wall terms stay one array expression: written out per wall, the
+        # arc position rounded otherwise in the last bit.
         arc_all = p.wall_arc + along * p.wall_len
-        squares = [distance_sq[w] for w in range(p.wall_start.shape[0])]
-        arcs = [arc_all[w] for w in range(p.wall_start.shape[0])]
-        masked = [jnp.where(p.followed[w] > 0, d, jnp.inf) for w, d in enumerate(squares)]
-        best, arc, direction = masked[0], arcs[0], wall_direction[0]
-        for w in range(1, len(masked)):
+        masked = [jnp.where(p.followed[w] > 0, distance_sq[w], jnp.inf) for w in range(num_walls)]
+        best, arc, direction = masked[0], arc_all[0], wall_direction[0]
+        for w in range(1, num_walls):
             closer = masked[w] < best
             best = jnp.where(closer, masked[w], best)
-            arc = jnp.where(closer, arcs[w], arc)
+            arc = jnp.where(closer, arc_all[w], arc)
             direction = jnp.where(closer, wall_direction[w], direction)
         ends = [(x - wall_ends[k, 0]) ** 2 + (y - wall_ends[k, 1]) ** 2 for k in range(wall_ends.shape[0])]
-        return _least(squares), arc, direction, _least(ends)
+        return _least([distance_sq[w] for w in range(num_walls)]), arc, direction, _least(ends)
 
     def init(gains):  # invalid gains (NaN, inf) run as zeros and score the worst fitness
         valid = jnp.all(jnp.isfinite(gains))

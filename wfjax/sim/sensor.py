@@ -223,19 +223,11 @@ def wall_distances_squared(x, y, wall_start, wall_vec, wall_inv_len2):
         distance_sq: (num_walls,) cm^2; along: (num_walls,) clamped position of the
         closest point along each wall, 0..1.
     """
-    return segment_distance_squared(
-        x, y, wall_start[:, 0], wall_start[:, 1], wall_vec[:, 0], wall_vec[:, 1], wall_inv_len2
-    )
-
-
-def segment_distance_squared(x, y, ax, ay, sx, sy, inv_len2):
-    """``wall_distances_squared`` for walls given by their components (arrays that broadcast
-    with ``x``): start (ax, ay) cm, direction (sx, sy) cm, 1 / |s|^2 1/cm^2."""
-    rx = x - ax
-    ry = y - ay
-    along = jnp.clip((rx * sx + ry * sy) * inv_len2, 0.0, 1.0)
-    ex = rx - along * sx
-    ey = ry - along * sy
+    rx = x - wall_start[:, 0]
+    ry = y - wall_start[:, 1]
+    along = jnp.clip((rx * wall_vec[:, 0] + ry * wall_vec[:, 1]) * wall_inv_len2, 0.0, 1.0)
+    ex = rx - along * wall_vec[:, 0]
+    ey = ry - along * wall_vec[:, 1]
     return ex * ex + ey * ey, along
 
 
