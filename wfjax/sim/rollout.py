@@ -163,6 +163,13 @@ def _least(values):
     return values[0]
 
 
+def _least_over_walls(values):
+    """``jnp.min`` of a (num_walls,) array: one wall at a time (a tree) up to UNROLLED_WALLS."""
+    if values.shape[-1] > UNROLLED_WALLS:
+        return jnp.min(values)
+    return _least([values[w] for w in range(values.shape[-1])])
+
+
 def _nearest_followed(distance, p: SimParams):
     """(num_walls,) one-hot of the followed wall closest to the robot (``distance`` may be squared)."""
     masked = jnp.where(p.followed > 0, distance, jnp.inf)
@@ -250,7 +257,7 @@ def _plant(
         distance_sq, _ = _sensor.wall_distances_squared(
             state[0], state[1], p.wall_start, p.wall_vec, p.wall_inv_len2
         )
-        clear = jnp.min(distance_sq) > p.body_radius * p.body_radius
+        clear = _least_over_walls(distance_sq) > p.body_radius * p.body_radius
         state = (*state[:6], state[6] & clear)
         return substep(state, False)
 
@@ -389,7 +396,7 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool, layout: Layou
             nearest = _nearest_followed(distance_sq, p)
             arc, direction = _arc_position(nearest, along, p), jnp.sum(nearest * wall_direction)
             end_sq = jnp.min((x - wall_ends[:, 0]) ** 2 + (y - wall_ends[:, 1]) ** 2)
-            return jnp.min(distance_sq), arc, direction, end_sq
+            return _least_over_walls(distance_sq), arc, direction, end_sq
         # The same reductions one wall at a time: the minimum as a tree, the argmin of
         # _nearest_followed as a chain of selects (the first of equals; with every followed
         # distance inf, wall 0, as argmin), and the one-hot sums of _arc_position and the
@@ -405,7 +412,7 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool, layout: Layou
             arc = jnp.where(closer, arc_all[w], arc)
             direction = jnp.where(closer, wall_direction[w], direction)
         ends = [(x - wall_ends[k, 0]) ** 2 + (y - wall_ends[k, 1]) ** 2 for k in range(wall_ends.shape[0])]
-        return _least([distance_sq[w] for w in range(num_walls)]), arc, direction, _least(ends)
+        return _least_over_walls(distance_sq), arc, direction, _least(ends)
 
     def init(gains):  # invalid gains (NaN, inf) run as zeros and score the worst fitness
         valid = jnp.all(jnp.isfinite(gains))
