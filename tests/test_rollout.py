@@ -222,9 +222,10 @@ def test_blocks_keep_the_ray_cast_in_a_conditional_and_each_loop_is_one_function
         text(gains, *noisy),
     )
     # The plant keeps each small turn's cosine and sine in a conditional too (one per Gauss node
-    # and one for the step's turn: Layout.kept); only the blocks add the cast's.
+    # and one for the step's turn: Layout.kept); only the blocks add the cast's and the wall
+    # terms' (wall_terms: every wall's distance and arc position, read by the step's geometry).
     conditionals = [program.count(" conditional(") for program in (small, blocked, with_noise)]
-    assert conditionals == [conditionals[0], conditionals[0] + 1, conditionals[0]] and conditionals[0] >= 4
+    assert conditionals == [conditionals[0], conditionals[0] + 2, conditionals[0]] and conditionals[0] >= 4
     for program, loops in ((small, 1), (blocked, 2), (with_noise, 2)):
         assert program.count('xla_cpu_small_call="true"') >= loops  # threefry adds its own
 
@@ -255,9 +256,9 @@ def test_the_optimisers_unrolled_cast_gives_the_bits_of_the_reduction(sim, n):
             compiled = jax.jit(run).lower(gains, params).compile()
             conditionals[unrolled] = compiled.as_text().count(" conditional(")
             runs[unrolled] = compiled(gains, params)
-    # the switch takes effect: the cast's conditional, and without small turns (euler) the
-    # heading's cosine and sine kept in one too
-    assert conditionals[True] == conditionals[False] + (1 if static.small_turns else 2)
+    # the switch takes effect: the cast's conditional and the wall terms', and without small
+    # turns (euler) the heading's cosine and sine kept in one too
+    assert conditionals[True] == conditionals[False] + (2 if static.small_turns else 3)
     chex.assert_trees_all_equal(runs[True], runs[False])
 
 

@@ -3,8 +3,9 @@
 The physics is ``wfjax.sim.rollout`` (one robot: ``rollout``, its step and its summary); this
 module decides how a batch of them is computed, which changes no result: padding to whole
 vectors of ``LANES`` candidates, blocks of at most ``SEQUENTIAL_BYTES`` per carried value run
-one after another, and the ray cast unrolled pair by pair over the batch in an always-taken
-conditional (whose result XLA keeps in memory). A GPU gets the batch whole. Every choice is
+one after another, and the ray cast unrolled pair by pair over the batch, and every wall's
+distance and arc position, each in an always-taken conditional (whose result XLA keeps in
+memory). A GPU gets the batch whole. Every choice is
 tested bit for bit against the plain ``vmap(rollout)`` (tests/test_rollout.py).
 
 The choice is a ``Layout`` (``wfjax.sim.params``), made once by ``choose`` when an objective is
@@ -19,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from wfjax.sim.params import Layout, RolloutStatic, SimParams
-from wfjax.sim.rollout import Summary, _heading_cs, _parts
+from wfjax.sim.rollout import Observation, Summary, _heading_cs, _parts
 
 # XLA's CPU runtime runs the kernels of a loop body one after another only when every buffer
 # they touch holds at most this many bytes (or there are at most 8 kernels); otherwise it hands
@@ -104,7 +105,8 @@ def _rollouts(gains, p: SimParams, static: RolloutStatic, key, layout: Layout, u
     # The gains as three (N,) columns and the step count in the carry: an (N, 3) array or
     # the scanned (steps,) indices would be buffers past SEQUENTIAL_BYTES in every step.
     columns = (gains[:, 0], gains[:, 1], gains[:, 2])
-    batched_step = jax.vmap(parts.step, in_axes=(0, 0, None, 0))
+    # the observation's wall terms are (num_walls, N): their candidates on axis 1
+    batched_step = jax.vmap(parts.step, in_axes=(0, 0, None, Observation(0, 0, 0, 1)))
 
     def body(state, _):
         carry, t = state
@@ -119,7 +121,11 @@ def _rollouts(gains, p: SimParams, static: RolloutStatic, key, layout: Layout, u
             else:
                 heading = layout.kept(t, lambda theta: (jnp.cos(theta), jnp.sin(theta)))(carry.theta)
             shortest = layout.kept(t, parts.nearest_range)(carry.x, carry.y, *heading)
-            observation = (None, shortest, heading)
+            # The distance and arc position of every wall, kept too: the step's geometry reads
+            # them in four fused loops (nearest wall, followed wall, its direction, ...), each
+            # of which recomputed them.
+            walls = None if parts.wall_terms is None else layout.kept(t, parts.wall_terms)(carry.x, carry.y)
+            observation = Observation(None, shortest, heading, walls)
         else:
             observation = jax.vmap(parts.observe, in_axes=(0, None))(carry, t)
         carry, _ = batched_step(columns, carry, t, observation)

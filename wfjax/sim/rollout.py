@@ -297,18 +297,32 @@ def _heading_cs(carry: _Carry, static: RolloutStatic):
     return jnp.cos(carry.theta), jnp.sin(carry.theta)
 
 
+class Observation(NamedTuple):
+    """What the step acts on: ``ranges`` (num_rays,) cm (only recorded; None when not
+    recording), ``shortest`` () cm; and, where the caller has computed them over the batch
+    (``layout.rollouts``), the heading's ``(cos, sin)`` and ``wall_terms`` (else None: the
+    step computes them)."""
+
+    ranges: object
+    shortest: object
+    heading: object = None
+    walls: object = None
+
+
 class _Parts(NamedTuple):
     """One robot's rollout in pieces (``_parts``), for ``rollout`` and ``layout.rollouts``.
 
     Attributes:
         init: ``gains -> (gains, valid, carry)``; invalid gains (NaN, inf) run as zeros.
-        observe: ``(carry, t) -> (ranges (num_rays,), shortest ())``, cm: what the sensor reads.
-        step: ``(gains, carry, t, (ranges, shortest[, (cos, sin)])) -> (carry, Trace or None)``:
-            the PID acts on ``shortest`` (``ranges`` is only recorded; None when not recording);
-            the heading's cosine and sine, where the caller has them, are not computed again.
+        observe: ``(carry, t) -> Observation(ranges, shortest)``, cm: what the sensor reads.
+        step: ``(gains, carry, t, Observation) -> (carry, Trace or None)``: the PID acts on
+            ``shortest``; what the observation carries besides is not computed again.
         finish: ``(valid, carry) -> Summary``.
         nearest_range: ``(x, y, cos_heading, sin_heading) -> shortest``, ``observe``'s shortest
             range by ``sensor.nearest_hit_unrolled``, elementwise over arrays of robots (no noise).
+        wall_terms: ``(x, y) -> (distance_sq, arc)``, each (num_walls, *x.shape): the per-wall
+            terms of the step's geometry, elementwise over arrays of robots;
+            None for a course of more than ``UNROLLED_WALLS`` walls (reduced as arrays).
     """
 
     init: object
@@ -316,6 +330,7 @@ class _Parts(NamedTuple):
     step: object
     finish: object
     nearest_range: object
+    wall_terms: object
 
 
 def _parts(p: SimParams, static: RolloutStatic, key, record: bool, layout: Layout) -> _Parts:
@@ -388,12 +403,26 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool, layout: Layou
     wall_direction = jnp.arctan2(p.wall_vec[:, 1], p.wall_vec[:, 0])
     clearance_sq = jnp.asarray(STRAIGHT_CLEARANCE * STRAIGHT_CLEARANCE, dtype)
 
-    def geometry(x, y):
+    num_walls = p.wall_start.shape[0]
+
+    def wall_terms(x, y):
+        """(squared distance to each wall cm^2, arc position of each wall's closest point cm):
+        two (num_walls, *x.shape) arrays, elementwise over arrays of robots (the terms
+        ``geometry`` reduces; the same operations on each robot and wall)."""
+        column = lambda a: a.reshape(a.shape + (1,) * jnp.ndim(x))  # noqa: E731  (W, ...) -> (W, ..., 1, ...)
+        distance_sq, along = _sensor.wall_distances_squared(
+            x, y, column(p.wall_start), column(p.wall_vec), column(p.wall_inv_len2)
+        )
+        return distance_sq, column(p.wall_arc) + along * column(p.wall_len)
+
+    def geometry(x, y, terms=None):
         """(squared distance to the nearest wall cm^2, arc position on the nearest followed
-        wall cm, that wall's direction rad, squared distance to the nearest wall end cm^2)."""
-        distance_sq, along = _sensor.wall_distances_squared(x, y, p.wall_start, p.wall_vec, p.wall_inv_len2)
-        num_walls = p.wall_start.shape[0]
+        wall cm, that wall's direction rad, squared distance to the nearest wall end cm^2).
+        ``terms``: ``wall_terms(x, y)`` where the caller has them (small courses only)."""
         if num_walls > UNROLLED_WALLS:
+            distance_sq, along = _sensor.wall_distances_squared(
+                x, y, p.wall_start, p.wall_vec, p.wall_inv_len2
+            )
             nearest = _nearest_followed(distance_sq, p)
             arc, direction = _arc_position(nearest, along, p), jnp.sum(nearest * wall_direction)
             end_sq = jnp.min((x - wall_ends[:, 0]) ** 2 + (y - wall_ends[:, 1]) ** 2)
@@ -402,9 +431,9 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool, layout: Layou
         # _nearest_followed as a chain of selects (the first of equals; with every followed
         # distance inf, wall 0, as argmin), and the one-hot sums of _arc_position and the
         # heading as the selected wall's term itself (a sum of one term and zeros is that
-        # term). The per-wall terms stay one array expression: written out per wall, the
-        # arc position rounded otherwise in the last bit.
-        arc_all = p.wall_arc + along * p.wall_len
+        # term). The per-wall terms stay one array expression (``wall_terms``): written out per
+        # wall, the arc position rounded otherwise in the last bit.
+        distance_sq, arc_all = wall_terms(x, y) if terms is None else terms
         masked = [jnp.where(p.followed[w] > 0, distance_sq[w], jnp.inf) for w in range(num_walls)]
         best, arc, direction = masked[0], arc_all[0], wall_direction[0]
         for w in range(1, num_walls):
@@ -413,7 +442,7 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool, layout: Layou
             arc = jnp.where(closer, arc_all[w], arc)
             direction = jnp.where(closer, wall_direction[w], direction)
         ends = [(x - wall_ends[k, 0]) ** 2 + (y - wall_ends[k, 1]) ** 2 for k in range(wall_ends.shape[0])]
-        return _least_over_walls(distance_sq), arc, direction, _least(ends)
+        return _least(distance_sq), arc, direction, _least(ends)
 
     def init(gains):  # invalid gains (NaN, inf) run as zeros and score the worst fitness
         valid = jnp.all(jnp.isfinite(gains))
@@ -421,11 +450,11 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool, layout: Layou
 
     def observe(carry: _Carry, t):
         ranges = sense(carry.x, carry.y, *_heading_cs(carry, static), t)
-        return ranges, jnp.min(ranges)
+        return Observation(ranges, jnp.min(ranges))
 
     def step(gains, carry: _Carry, t, observation):
-        ranges, shortest, *heading = observation  # and the heading's (cos, sin), if computed
-        least_sq, arc, followed_direction, end_sq = geometry(carry.x, carry.y)
+        ranges, shortest, heading, terms = observation
+        least_sq, arc, followed_direction, end_sq = geometry(carry.x, carry.y, terms)
         wall_distance = jnp.sqrt(least_sq)
         alive = carry.alive & (wall_distance > p.body_radius)
         # Along the followed wall, but never more than the robot drove: where the nearest wall
@@ -433,7 +462,7 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool, layout: Layou
         chord = jnp.sqrt((carry.x - carry.previous[0]) ** 2 + (carry.y - carry.previous[1]) ** 2)
         advance = jnp.clip(_unwrap(arc - carry.arc, p.loop_length), -chord, chord)
         progress = carry.progress + jnp.where(alive, advance, 0.0)
-        cos_heading, sin_heading = heading[0] if heading else _heading_cs(carry, static)
+        cos_heading, sin_heading = heading if heading is not None else _heading_cs(carry, static)
         error = shortest - p.setpoint
         if static.delay:  # the controller acts on the error sensed static.delay ticks ago
             acted, delayed = carry.delayed[0], (*carry.delayed[1:], error)
@@ -527,4 +556,5 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool, layout: Layou
             heading_rms=jnp.sqrt(final.heading_sq / jnp.maximum(final.straight_steps, 1.0)),
         )
 
-    return _Parts(init, observe, step, finish, nearest_range)
+    small = num_walls <= UNROLLED_WALLS
+    return _Parts(init, observe, step, finish, nearest_range, wall_terms if small else None)

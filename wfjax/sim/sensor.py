@@ -6,6 +6,7 @@ Masked like MuJoCo MJX's ray code: divisions are made safe, misses become
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -169,10 +170,13 @@ def nearest_hit_constant_walls(x, y, dir_x, dir_y, walls: tuple, max_range):
     representative's division serves it. On the L room: 14 divisions per step for its 42
     ray-wall pairs. Never differentiated (gradients take the walls as arguments), so the
     division is not guarded: where a ray is parallel it gives inf or NaN, which the hit test
-    masks. The minimum is a chain of ``where(hit & (t < best), t, best)`` (a compare and a
-    select per pair; ``jnp.minimum`` is NaN-propagating, five instructions on AVX2): a hit's
-    ``t`` is never NaN (``t >= 0``), so the two differ only in the sign of a zero range,
-    which no result depends on (the PID reads range minus setpoint).
+    masks. The minimum is taken on the ranges' bits as unsigned integers (one ``select`` of
+    the hit's bits or inf's and one integer minimum per pair: for numbers >= 0 the integers
+    order as the numbers, and a negative ``t`` or a NaN, sign or exponent bits set, sorts
+    above inf), so the hit test has no ``t >= 0`` of its own: three operations fewer per pair
+    than a test and a compare-and-select chain, with the same result but for a hit at exactly
+    -0 cm (the sensor on a wall, where the robot has crashed), which this form reads as a
+    miss; the minimum of numbers is one of them, whatever the order of the pairs.
 
     Args:
         x, y: robot positions (any shape), cm. dir_x, dir_y: sequences of num_rays arrays
@@ -191,7 +195,13 @@ def nearest_hit_constant_walls(x, y, dir_x, dir_y, walls: tuple, max_range):
         relative.append((wx, wy, _cross_constant(wx, wy, sx, sy)))
     classes = wall_classes(walls)
     member = {w: (rep, k) for rep, members in classes.items() for w, k in members}
-    best = max_range
+    # The minimum over the hits on the ranges' bits as unsigned integers: for numbers >= 0 their
+    # order, and a negative t (sign bit set) or a NaN sorts above inf, so the hit test needs no
+    # t >= 0 of its own.
+    bits = jnp.uint32 if jnp.dtype(dtype).itemsize == 4 else jnp.uint64
+    as_bits = lambda v: jax.lax.bitcast_convert_type(v, bits)  # noqa: E731
+    miss = as_bits(jnp.asarray(jnp.inf, dtype))
+    best = as_bits(jnp.broadcast_to(jnp.asarray(max_range, dtype), jnp.shape(x)))
     for dx, dy in zip(dir_x, dir_y, strict=True):
         shared = {}
         for rep in classes:
@@ -206,9 +216,9 @@ def nearest_hit_constant_walls(x, y, dir_x, dir_y, walls: tuple, max_range):
             parallel = size < (eps if k == 1 else eps / abs(k))
             t = along_ray * inverse
             u = cross2(wx, wy, dx, dy) * inverse
-            hit = (~parallel) & (t >= 0.0) & (u >= -tolerance) & (u <= 1.0 + tolerance)
-            best = jnp.where(hit & (t < best), t, best)
-    return best
+            hit = (~parallel) & (u >= -tolerance) & (u <= 1.0 + tolerance)  # and t >= 0: below
+            best = jnp.minimum(best, jnp.where(hit, as_bits(t), miss))
+    return jax.lax.bitcast_convert_type(best, dtype)
 
 
 def wall_distances_squared(x, y, wall_start, wall_vec, wall_inv_len2):
