@@ -274,3 +274,33 @@ def test_walls_share_a_division_only_where_it_is_exact():
     for rep, members in classes.items():  # the longest of each direction represents it
         length = math.hypot(*l_room[rep][2:])
         assert all(math.hypot(*l_room[w][2:]) <= length for w, _ in members)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_the_constant_cast_minimum_on_bits_skips_walls_behind_and_reads_a_sensor_on_a_wall(dtype):
+    # nearest_hit_constant_walls takes the minimum on the ranges' bits as unsigned integers,
+    # with no t >= 0 test: a wall behind the ray (t = -40) sorts above inf and never wins,
+    # the wall ahead reads its exact distance, and a ray that hits nothing reads max_range
+    # (worked by hand: walls x = 10 and x = 90, the sensor at (50, 50), max_range 150).
+    walls = np.array([[[10.0, 0.0], [10.0, 100.0]], [[90.0, 0.0], [90.0, 100.0]]])
+
+    def shortest(x, y, dx, dy):
+        with jax.enable_x64(dtype == np.float64):
+            start, vec = jnp.asarray(walls[:, 0], dtype), jnp.asarray(walls[:, 1] - walls[:, 0], dtype)
+            args = [jnp.asarray([v], dtype) for v in (x, y)]
+            rays = [[jnp.asarray([d], dtype)] for d in (dx, dy)]
+            constant = _sensor.nearest_hit_constant_walls(
+                *args, *rays, _sensor.constant_walls(start, vec), dtype(150.0)
+            )
+            runtime = _sensor.nearest_hit_unrolled(*args, *rays, start, vec, dtype(150.0))
+            return float(constant[0]), float(runtime[0])
+
+    assert shortest(50.0, 50.0, 1.0, 0.0) == (40.0, 40.0)  # ahead at 40; behind at -40
+    assert shortest(50.0, 50.0, -1.0, 0.0) == (40.0, 40.0)
+    assert shortest(50.0, 50.0, 0.0, 1.0) == (150.0, 150.0)  # parallel to both: max_range
+    assert shortest(95.0, 50.0, 1.0, 0.0) == (150.0, 150.0)  # both behind
+    # The one difference from the runtime cast: a hit at exactly -0 cm (the sensor on the wall
+    # x = 90, a robot that has crashed there: t = +0 * (1 / -100)) is a miss on the bits, and
+    # the next wall is read.
+    constant, runtime = shortest(90.0, 50.0, -1.0, 0.0)
+    assert (constant, runtime) == (80.0, 0.0) and math.copysign(1.0, runtime) < 0
