@@ -442,7 +442,7 @@ def _parts(p: SimParams, static: RolloutStatic, key, record: bool, layout: Layou
             arc = jnp.where(closer, arc_all[w], arc)
             direction = jnp.where(closer, wall_direction[w], direction)
         ends = [(x - wall_ends[k, 0]) ** 2 + (y - wall_ends[k, 1]) ** 2 for k in range(wall_ends.shape[0])]
-        return _least(distance_sq), arc, direction, _least(ends)
+        return _least_over_walls(distance_sq), arc, direction, _least(ends)
 
     def init(gains):  # invalid gains (NaN, inf) run as zeros and score the worst fitness
         valid = jnp.all(jnp.isfinite(gains))
