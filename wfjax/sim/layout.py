@@ -122,8 +122,8 @@ def _rollouts(gains, p: SimParams, static: RolloutStatic, key, layout: Layout, u
                 heading = layout.kept(t, lambda theta: (jnp.cos(theta), jnp.sin(theta)))(carry.theta)
             shortest = layout.kept(t, parts.nearest_range)(carry.x, carry.y, *heading)
             # The distance and arc position of every wall, kept too: the step's geometry reads
-            # them in four fused loops (nearest wall, followed wall, its direction, ...), each
-            # of which recomputed them.
+            # them in four fused loops (nearest wall, followed wall, its direction, progress),
+            # each of which would otherwise compute them again.
             walls = None if parts.wall_terms is None else layout.kept(t, parts.wall_terms)(carry.x, carry.y)
             observation = Observation(None, shortest, heading, walls)
         else:
