@@ -106,12 +106,13 @@ def test_the_compiled_peer_gives_the_bits_of_evaluate_on_the_default_and_euler_r
     in_box = rng.uniform([0.0, 0.0, 0.0], [3.0, 1.0, 1.0], (40, 3))
     gains = np.concatenate([in_box, rng.uniform(0.0, 10.0, (10, 3))])  # chaotic ones too
     default = wfjax.TuneConfig(requirements=wfjax.RequirementsConfig.none())
-    for model in (default, euler_model(default)):
-        for precision in ("float32", "float64"):
-            simulation = dataclasses.replace(model.simulation, precision=precision)
-            cfg = dataclasses.replace(model, simulation=simulation)
-            got = exact_peer.exact_fitness(gains, exact_peer.exact_params(cfg))
-            np.testing.assert_array_equal(got, wfjax.evaluate(gains, cfg))
+    # each model and each precision once (numba takes 15-25 s a kernel): the code run by
+    # Python above checks all four pairs; this one numba's compilation of it
+    for model, precision in ((default, "float32"), (euler_model(default), "float64")):
+        simulation = dataclasses.replace(model.simulation, precision=precision)
+        cfg = dataclasses.replace(model, simulation=simulation)
+        got = exact_peer.exact_fitness(gains, exact_peer.exact_params(cfg))
+        np.testing.assert_array_equal(got, wfjax.evaluate(gains, cfg))
 
 
 def test_the_peer_refuses_what_it_does_not_model():

@@ -187,3 +187,28 @@ def test_the_compiled_basis_has_the_bits_of_its_textbook_form(x64, latency):
         got, want = compiled(margins.basis), compiled(_basis_as_written)
         for name, a, b in zip("PID", got, want, strict=True):
             np.testing.assert_array_equal(np.asarray(a).view(dtype), np.asarray(b).view(dtype), err_msg=name)
+
+
+@pytest.mark.parametrize("latency", [0, 1])
+def test_the_margins_gradient_is_the_crossings_own(latency):
+    # margins' refinement has the derivative of the crossing it finds (implicit function
+    # theorem), not of its steps: every margin's gradient equals central finite differences
+    # of the margins in float64; an absent crossing (here no lower gain margin) gives 0, not NaN
+    import jax
+
+    model = MODEL._replace(latency=latency)
+    with jax.enable_x64(True):
+        for gains in ((0.3, 0.01, 0.3), (0.1, 0.0, 0.2), (0.05, 0.001, 0.5)):
+            g = jax.numpy.asarray([gains], np.float64)
+            for name in margins.Margins._fields:
+
+                def margin(g, name=name):
+                    return getattr(margins.margins(g, model), name)[0]
+
+                value, grad = float(margin(g)), np.asarray(jax.grad(margin)(g))[0]
+                if not np.isfinite(value):
+                    assert np.all(grad == 0.0), (gains, name)
+                    continue
+                h = 1e-6 * np.eye(3)
+                fd = [(float(margin(g + h[i])) - float(margin(g - h[i]))) / 2e-6 for i in range(3)]
+                np.testing.assert_allclose(grad, fd, rtol=1e-6, atol=1e-6, err_msg=f"{gains} {name}")

@@ -30,6 +30,14 @@ regula falsi (Illinois, ``REFINEMENTS`` steps, to float precision):
   much it may shrink; the loop is conditionally stable, a triple integrator at low frequency).
 
 A margin with no crossing is ``inf`` (``-inf`` for the lower gain margin); never NaN.
+Differentiated (a gradient optimiser under ``[requirements]``), a refined crossing moves as the
+crossing itself does (the implicit function theorem on its level), not as the refinement's
+steps would: the exact derivative of each margin (tests/test_margins.py: central differences),
+and a gradient program that compiles in seconds (``wfjax.gradient`` on the defaults: 79 s to
+11 s, 2-core EPYC); an absent crossing's margin has gradient 0. In JAX the refinement is a
+``fori_loop`` (the margins of 50 candidates compile in 1.2 s against 4.1 s unrolled, and run
+in 370 against 406 us; float32 rounding then differs in the last bits for 2-14% of random gain
+sets, as close to float64's margins as before, and no default tune changes).
 ``margins`` runs in JAX (traceable: the ``[requirements]`` constraint), ``margins_numpy`` the
 same code in NumPy float64 (a result's diagnostics: no compile); ``closed_loop_stable``
 checks the poles of the same loop in NumPy (host side, one gain set).
@@ -248,32 +256,11 @@ def _margins(gains, model: LoopModel, xp, grid, table) -> Margins:
     )  # (N, 2 K): the gain crossings (|L| = 1), then the phase crossings (Im L = 0)
     gain_cross, phase_cross = cross[:, :k], cross[:, k:]
 
-    gain_half = xp.arange(2 * k) < k
-    tiny = xp.finfo(dtype).tiny
-
-    def level(x):  # log|L| on the gain crossings' half, sin(angle L) on the phase crossings'
-        real, imag = _response(gains, _table(basis(model, xp.exp(x), xp), xp))
-        size = xp.maximum(real * real + imag * imag, tiny)
-        return xp.where(gain_half, 0.5 * xp.log(size), imag / xp.sqrt(size))
-
     lo, hi = xp.log(lo), xp.log(hi)
-    at_lo, at_hi = level(lo), level(hi)
-
-    def illinois(_, state):  # regula falsi on log w, both kinds at once; halves a stuck end
-        lo, hi, at_lo, at_hi = state
-        step = at_hi * (hi - lo) / (at_hi - at_lo)
-        new = hi - step
-        inside = xp.isfinite(new) & (new >= xp.minimum(lo, hi)) & (new <= xp.maximum(lo, hi))
-        new = xp.where(inside, new, 0.5 * (lo + hi))
-        at_new = level(new)
-        flipped = (at_new > 0) != (at_hi > 0)
-        lo, at_lo = xp.where(flipped, hi, lo), xp.where(flipped, at_hi, 0.5 * at_lo)
-        return lo, new, at_lo, at_new
-
-    state = (lo, hi, at_lo, at_hi)
-    for i in range(REFINEMENTS):  # unrolled: measured 10-25% faster than a fori_loop, same compile
-        state = illinois(i, state)
-    w = xp.exp(state[1])
+    if xp is np:
+        w = np.exp(_refined(lo, hi, gains, model, np))
+    else:
+        w = jnp.exp(_refined_jax(lo, hi, gains, jnp.stack(model[:5]), model.latency))
     real, imag = _response(gains, _table(basis(model, w, xp), xp))
     w_gain = w[:, :k]
 
@@ -281,7 +268,9 @@ def _margins(gains, model: LoopModel, xp, grid, table) -> Margins:
     worst = xp.argmin(phase, axis=1)[:, None]
     phase_margin = xp.take_along_axis(phase, worst, 1)[:, 0]
     crossover = xp.where(xp.isfinite(phase_margin), xp.take_along_axis(w_gain, worst, 1)[:, 0], xp.inf)
-    delay_margin = xp.min(xp.where(gain_cross, xp.maximum(xp.radians(phase), 0.0) / w_gain, xp.inf), 1)
+    # the phase inside the where too: an absent crossing's inf phase would make 0 x inf in a gradient
+    lead = xp.where(gain_cross, xp.maximum(xp.radians(phase), 0.0), 0.0)
+    delay_margin = xp.min(xp.where(gain_cross, lead / w_gain, xp.inf), 1)
 
     on_negative_axis = phase_cross & (real[:, k:] < 0)
     size = xp.hypot(real[:, k:], imag[:, k:])
@@ -297,6 +286,75 @@ def _margins(gains, model: LoopModel, xp, grid, table) -> Margins:
         worst_case(gain_margin, -xp.inf),
         worst_case(lower, 0.0),
     )
+
+
+def _level(x, gains, model: LoopModel, xp):
+    """(N, 2 K) at log frequencies ``x``: log|L| on the gain crossings' half (zero at |L| = 1),
+    sin(angle L) on the phase crossings' (zero at angle L = -180 deg)."""
+    real, imag = _response(gains, _table(basis(model, xp.exp(x), xp), xp))
+    size = xp.maximum(real * real + imag * imag, xp.finfo(gains.dtype).tiny)
+    return xp.where(xp.arange(2 * CROSSINGS) < CROSSINGS, 0.5 * xp.log(size), imag / xp.sqrt(size))
+
+
+def _refined(lo, hi, gains, model: LoopModel, xp):
+    """(N, 2 K) log frequencies of the crossings bracketed by (N, 2 K) ``lo`` and ``hi`` (log
+    rad/s): regula falsi on log w, both kinds at once, ``REFINEMENTS`` steps (Illinois: halves
+    a stuck end); a Python loop in NumPy, a ``fori_loop`` in JAX."""
+
+    def level(x):
+        return _level(x, gains, model, xp)
+
+    def illinois(state):
+        lo, hi, at_lo, at_hi = state
+        step = at_hi * (hi - lo) / (at_hi - at_lo)
+        new = hi - step
+        inside = xp.isfinite(new) & (new >= xp.minimum(lo, hi)) & (new <= xp.maximum(lo, hi))
+        new = xp.where(inside, new, 0.5 * (lo + hi))
+        at_new = level(new)
+        flipped = (at_new > 0) != (at_hi > 0)
+        lo, at_lo = xp.where(flipped, hi, lo), xp.where(flipped, at_hi, 0.5 * at_lo)
+        return lo, new, at_lo, at_new
+
+    state = (lo, hi, level(lo), level(hi))
+    if xp is np:
+        for _ in range(REFINEMENTS):
+            state = illinois(state)
+    else:  # a loop: compiles 3.7x faster than the steps unrolled (1.6 s against 5.9 s at 50)
+        state = jax.lax.fori_loop(0, REFINEMENTS, lambda _, state: illinois(state), state)
+    return state[1]
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(4,))
+def _refined_jax(lo, hi, gains, numbers, latency: int):
+    """``_refined`` in JAX with ``numbers`` the model's first five fields as a (5,) array. Its
+    derivative is the crossing's own (implicit function theorem: ``level(x, gains) = 0`` moves
+    ``x`` by ``-d level / level'``), not that of the refinement's steps: the same value where
+    the refinement converged, and a gradient program that compiles in seconds, not minutes."""
+    return _refined(lo, hi, gains, LoopModel(*numbers, latency), jnp)
+
+
+@_refined_jax.defjvp
+def _refined_jax_jvp(latency, primals, tangents):
+    lo, hi, gains, numbers = primals
+    x = _refined_jax(lo, hi, gains, numbers, latency)
+
+    def level(x, gains, numbers):
+        return _level(x, gains, LoopModel(*numbers, latency), jnp)
+
+    def along(gains_dot, numbers_dot):  # d level along a direction, at the crossings (a primal)
+        moved = jax.jvp(lambda g, n: level(x, g, n), (gains, numbers), (gains_dot, numbers_dot))[1]
+        return jnp.where(jnp.isfinite(moved), moved, 0.0)
+
+    # the partial derivatives as primal values, so that the tangent is linear in the gains'
+    # (reverse mode transposes it); the brackets lo, hi are grid points, fixed
+    slope = jax.jvp(lambda x: level(x, gains, numbers), (x,), (jnp.ones_like(x),))[1]
+    inverse = jnp.where(jnp.isfinite(slope) & (slope != 0), 1.0 / jnp.where(slope != 0, slope, 1.0), 0.0)
+    zero_gains, zero_numbers = jnp.zeros_like(gains), jnp.zeros_like(numbers)
+    gains_dot, numbers_dot = tangents[2:]
+    moved = sum(
+        along(zero_gains.at[:, i].set(1.0), zero_numbers) * gains_dot[:, i : i + 1] for i in range(3)
+    ) + sum(along(zero_gains, zero_numbers.at[j].set(1.0)) * numbers_dot[j] for j in range(len(numbers)))
+    return x, -moved * inverse
 
 
 def _table(parts, xp):
