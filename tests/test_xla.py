@@ -146,6 +146,29 @@ def test_backends_started_falls_back_to_not_started_without_jax_internals(monkey
 
 
 @pytest.mark.xla
+def test_repeat_is_one_hoisted_loop_at_every_batch_size():
+    # xla.repeat (the margins' refinement): with the settings on, a fori_loop that the
+    # small-loop hoisting compiles as one kernel at every size (so a candidate's bits do not
+    # depend on its batch); each row's values are the same alone and in a batch of 2,000
+    import jax
+    import jax.numpy as jnp
+
+    def step(state):
+        x, y = state
+        return y, jnp.sin(x) * y + jnp.cos(y) / (1.5 + x * x)
+
+    rows = np.random.default_rng(4).uniform(-2, 2, (2000, 8)).astype(np.float32)
+    run = jax.jit(lambda x: xla.repeat(7, step, (x, 0.5 * x)))
+    for size in (1, 26, 2000):
+        text = run.lower(rows[:size]).compile().as_text()
+        entry = text[text.index("ENTRY") :]
+        assert 'xla_cpu_small_call="true"' in entry and " while(" not in entry, size
+    whole = run(rows)
+    for i in (0, 13, 1999):
+        chex.assert_trees_all_equal(run(rows[i : i + 1]), tuple(a[i : i + 1] for a in whole))
+
+
+@pytest.mark.xla
 def test_one_function_compiles_the_work_as_one_kernel_with_the_same_bits():
     # xla.one_function: a loop of one trip that the small-loop hoisting compiles as one
     # function; XLA may neither drop the loop (its trip count is hidden) nor hoist the work

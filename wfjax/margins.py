@@ -34,10 +34,11 @@ Differentiated (a gradient optimiser under ``[requirements]``), a refined crossi
 crossing itself does (the implicit function theorem on its level), not as the refinement's
 steps would: the exact derivative of each margin (tests/test_margins.py: central differences),
 and a gradient program that compiles in seconds (``wfjax.gradient`` on the defaults: 79 s to
-11 s, 2-core EPYC); an absent crossing's margin has gradient 0. In JAX the refinement is a
-``fori_loop`` (the margins of 50 candidates compile in 1.2 s against 4.1 s unrolled, and run
-in 370 against 406 us; float32 rounding then differs in the last bits for 2-14% of random gain
-sets, as close to float64's margins as before, and no default tune changes).
+11 s, 2-core EPYC); an absent crossing's margin has gradient 0. With wfjax's XLA settings the
+refinement is one loop compiled as one kernel (``wfjax.xla.repeat``: the margins of 50
+candidates compile in 1.2 s against 4.1 s unrolled, and run in 370 against 406 us; its float32
+rounding differs from the unrolled steps' in the last bits for 2-14% of random gain sets, as
+close to float64's margins, and no default tune changes); without them, the steps unrolled.
 ``margins`` runs in JAX (traceable: the ``[requirements]`` constraint), ``margins_numpy`` the
 same code in NumPy float64 (a result's diagnostics: no compile); ``closed_loop_stable``
 checks the poles of the same loop in NumPy (host side, one gain set).
@@ -54,6 +55,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from wfjax import xla
 
 LOW_FREQUENCY = 1e-2  # rad/s, the grid's lowest
 GRID = 256  # log-spaced frequencies
@@ -319,8 +322,8 @@ def _refined(lo, hi, gains, model: LoopModel, xp):
     if xp is np:
         for _ in range(REFINEMENTS):
             state = illinois(state)
-    else:  # a loop: compiles 3.7x faster than the steps unrolled (1.6 s against 5.9 s at 50)
-        state = jax.lax.fori_loop(0, REFINEMENTS, lambda _, state: illinois(state), state)
+    else:  # one kernel with wfjax's XLA settings, the steps unrolled without (wfjax.xla.repeat)
+        state = xla.repeat(REFINEMENTS, illinois, state)
     return state[1]
 
 

@@ -47,6 +47,8 @@ AVX-512 hosts only)          0.7-0.85x as long; 50 candidates unchanged; same
                              kernel: XLA's runtime then runs each device's
                              program in order on its launch thread; 50 gain
                              sets on 2 devices 0.74-0.92x, same bits
+``repeat`` (a loop the      the margins' refinement as one hoisted kernel:      the steps
+hoisting compiles whole)     compile 4.1 -> 1.2 s at 50 candidates, run 0.91x    unrolled
 ``backends_started``         whether the flags can still take effect             assume not
 (``jax._src.xla_bridge``)
 ===========================  ==================================================  ===========
@@ -228,6 +230,21 @@ def one_function(fn, *args):
     trips = jax.lax.optimization_barrier(jnp.int32(1))
     start = (jnp.int32(0), jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes))
     return jax.lax.while_loop(lambda state: state[0] < trips, body, start)[1]
+
+
+def repeat(trips: int, body, state):
+    """``body`` applied ``trips`` times to ``state`` (a pytree of arrays; ``trips`` a Python
+    int). Where the settings are on, a ``fori_loop``, which ``SMALL_LOOP_OPTION`` compiles as one
+    kernel at every batch size; otherwise the steps unrolled: XLA's default threshold hoists
+    such a loop only while its state is small, and a hoisted loop rounds complex arithmetic
+    otherwise (XLA's older emitters), so a loop there would make a candidate's bits depend on
+    its batch. The margins' refinement (``wfjax.margins``): compile 4.1 -> 1.2 s at 50
+    candidates, run 0.91x."""
+    if not active():
+        for _ in range(trips):
+            state = body(state)
+        return state
+    return jax.lax.fori_loop(0, trips, lambda _, state: body(state), state)
 
 
 def active() -> bool:
