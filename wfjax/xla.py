@@ -49,6 +49,7 @@ AVX-512 hosts only)          0.7-0.85x as long; 50 candidates unchanged; same
                              sets on 2 devices 0.74-0.92x, same bits
 ``repeat`` (a loop the      the margins' refinement as one hoisted kernel:      the steps
 hoisting compiles whole)     compile 4.1 -> 1.2 s at 50 candidates, run 0.91x    unrolled
+                             (2-vCPU EPYC); the same bits at every batch size
 ``backends_started``         whether the flags can still take effect             assume not
 (``jax._src.xla_bridge``)
 ===========================  ==================================================  ===========
