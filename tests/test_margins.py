@@ -212,3 +212,25 @@ def test_the_margins_gradient_is_the_crossings_own(latency):
                 h = 1e-6 * np.eye(3)
                 fd = [(float(margin(g + h[i])) - float(margin(g - h[i]))) / 2e-6 for i in range(3)]
                 np.testing.assert_allclose(grad, fd, rtol=1e-6, atol=1e-6, err_msg=f"{gains} {name}")
+
+
+def test_the_margins_gradient_in_the_robots_numbers():
+    # the crossing's derivative in the model's numbers too (wfjax passes them as constants,
+    # of zero tangent): d phase margin / d speed and d motor_tau against central differences
+    # of the margins of the changed robot, in float64
+    import jax
+
+    gains = np.array([[0.3, 0.01, 0.3]])
+    with jax.enable_x64(True):
+        grid, table = (jax.numpy.asarray(a) for a in margins._grid(MODEL))
+
+        def phase(numbers):
+            return margins._jitted(jax.numpy.asarray(gains), numbers, 0, grid, table).phase_margin[0]
+
+        grad = np.asarray(jax.grad(phase)(jax.numpy.asarray(MODEL[:5], np.float64)))
+        for index, name in ((0, "speed"), (1, "motor_tau")):
+            h = 1e-6 * MODEL[index]
+            robots = [MODEL._replace(**{name: MODEL[index] + s}) for s in (h, -h)]
+            moved = [margins.margins_numpy(gains, robot) for robot in robots]
+            fd = (moved[0].phase_margin[0] - moved[1].phase_margin[0]) / (2 * h)
+            np.testing.assert_allclose(grad[index], fd, rtol=1e-5, err_msg=name)

@@ -302,7 +302,7 @@ def _level(x, gains, model: LoopModel, xp):
 def _refined(lo, hi, gains, model: LoopModel, xp):
     """(N, 2 K) log frequencies of the crossings bracketed by (N, 2 K) ``lo`` and ``hi`` (log
     rad/s): regula falsi on log w, both kinds at once, ``REFINEMENTS`` steps (Illinois: halves
-    a stuck end); a Python loop in NumPy, a ``fori_loop`` in JAX."""
+    a stuck end); in JAX through ``wfjax.xla.repeat``."""
 
     def level(x):
         return _level(x, gains, model, xp)
@@ -345,8 +345,8 @@ def _refined_jax_jvp(latency, primals, tangents):
         return _level(x, gains, LoopModel(*numbers, latency), jnp)
 
     def along(gains_dot, numbers_dot):  # d level along a direction, at the crossings (a primal)
-        moved = jax.jvp(lambda g, n: level(x, g, n), (gains, numbers), (gains_dot, numbers_dot))[1]
-        return jnp.where(jnp.isfinite(moved), moved, 0.0)
+        d = jax.jvp(lambda g, n: level(x, g, n), (gains, numbers), (gains_dot, numbers_dot))[1]
+        return jnp.where(jnp.isfinite(d), d, 0.0)
 
     # the partial derivatives as primal values, so that the tangent is linear in the gains'
     # (reverse mode transposes it); the brackets lo, hi are grid points, fixed
