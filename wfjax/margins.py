@@ -33,12 +33,13 @@ A margin with no crossing is ``inf`` (``-inf`` for the lower gain margin); never
 Differentiated (a gradient optimiser under ``[requirements]``), a refined crossing moves as the
 crossing itself does (the implicit function theorem on its level), not as the refinement's
 steps would: the exact derivative of each margin (tests/test_margins.py: central differences),
-and a gradient program that compiles in seconds (``wfjax.gradient`` on the defaults: 79 s to
-11 s, 2-core EPYC); an absent crossing's margin has gradient 0. With wfjax's XLA settings the
-refinement is one loop compiled as one kernel (``wfjax.xla.repeat``: the margins of 50
-candidates compile in 1.2 s against 4.1 s unrolled, and run in 370 against 406 us; its float32
-rounding differs from the unrolled steps' in the last bits for 2-14% of random gain sets, as
-close to float64's margins, and no default tune changes); without them, the steps unrolled.
+and a gradient program that compiles in seconds (``wfjax.gradient`` on the defaults: about 8 s
+on a 2-core EPYC, 79 s through the steps); an absent crossing's margin has gradient 0. With
+wfjax's XLA settings the refinement is one loop compiled as one kernel (``wfjax.xla.repeat``:
+the margins of 50 candidates compile in 1.2 s against 4.1 s unrolled, and run in 370 against
+406 us; its float32 rounding differs from the unrolled steps' in the last bits for 2-14% of
+random gain sets, as close to float64's margins, and no default tune changes); without them,
+the steps unrolled.
 ``margins`` runs in JAX (traceable: the ``[requirements]`` constraint), ``margins_numpy`` the
 same code in NumPy float64 (a result's diagnostics: no compile); ``closed_loop_stable``
 checks the poles of the same loop in NumPy (host side, one gain set).
