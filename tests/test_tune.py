@@ -7,8 +7,11 @@ import json
 import chex
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 import wfjax
+from wfjax import driver
 
 SHORT = wfjax.TuneConfig(generations=20, chunk=10)
 
@@ -23,11 +26,24 @@ def test_same_seed_bit_identical_other_seed_differs():
 
 @pytest.mark.parametrize("optimizer", ["aca", "ga"])
 def test_chunking_does_not_change_results(optimizer):
-    cfg = dataclasses.replace(SHORT, optimizer=optimizer)
-    whole = wfjax.tune(dataclasses.replace(cfg, chunk=20))
-    pieces = wfjax.tune(dataclasses.replace(cfg, chunk=7))  # 7 + 7 + 6
+    cfg = dataclasses.replace(SHORT, optimizer=optimizer, generations=23)  # no equal split
+    whole = wfjax.tune(dataclasses.replace(cfg, chunk=23))
+    pieces = wfjax.tune(dataclasses.replace(cfg, chunk=7))  # 7 + 7 + 7 + 2: two programs
     assert whole.gains == pieces.gains
     chex.assert_trees_all_equal(whole.history, pieces.history)
+
+
+@given(generations=st.integers(1, 2000), chunk=st.integers(1, 300))
+def test_a_run_is_split_into_equal_chunks_where_it_can_be(generations, chunk):
+    lengths = driver.chunk_lengths(generations, chunk)
+    assert sum(lengths) == generations and max(lengths) <= chunk
+    fewest = -(-generations // chunk)
+    equal = [c for c in range(fewest, 2 * fewest + 1) if generations % c == 0]
+    if equal:  # one program: the fewest equal calls
+        assert lengths == [generations // equal[0]] * equal[0]
+    else:  # chunks of ``chunk`` and the rest: two programs
+        assert lengths[:-1] == [chunk] * (len(lengths) - 1) and lengths[-1] < chunk
+    assert driver.chunk_lengths(60, 50) == [30, 30] and driver.chunk_lengths(61, 50) == [50, 11]
 
 
 def test_result_fitness_is_evaluate_of_gains_and_history_is_consistent():

@@ -77,6 +77,18 @@ def _keep_dtype(new, old):
     return new if new.dtype == old.dtype else new.astype(old.dtype)
 
 
+def chunk_lengths(generations: int, chunk: int) -> list[int]:
+    """The generations of each compiled call of a run: equal calls of at most ``chunk`` where
+    some number of calls up to twice the fewest divides ``generations`` (60 generations in
+    chunks of 50: two calls of 30, one program), else calls of ``chunk`` and a shorter last
+    one (a second program). Chunking never changes results (tests/test_tune.py)."""
+    fewest = -(-generations // chunk)
+    for calls in range(fewest, 2 * fewest + 1):
+        if generations % calls == 0:
+            return [generations // calls] * calls
+    return [min(chunk, generations - done) for done in range(0, generations, chunk)]
+
+
 def _chunk(carry, first, args, opt_params, optimizer, objective, length):
     step = lambda c, g: _generation(optimizer, objective, args, opt_params, c, g)  # noqa: E731
     return jax.lax.scan(step, carry, first + jnp.arange(length))
@@ -331,7 +343,7 @@ def _first_carry(cfg, optimizer, seeds, opt_params, objective, args):
     check_memory_estimate(len(seeds) * cfg.population, len(seeds), state_bytes, cfg.optimizer.split("+")[0])
     with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
         init = pool.submit(_init_carry, optimizer, seeds, opt_params)
-        length = min(cfg.chunk, cfg.generations)
+        length = chunk_lengths(cfg.generations, cfg.chunk)[0]
         _, seconds = _compiled_chunk(shapes, np.int32(0), args, opt_params, optimizer, objective, length)
         return init.result(), seconds
 
@@ -341,13 +353,13 @@ def _concat(a: History, b: History) -> History:
 
 
 def _run_chunks(cfg, optimizer, opt_params, carry, objective, args, progress):
-    """The stage's generations in chunks, each one compiled call. Every chunk length is
-    compiled first; then each chunk is dispatched before the previous one's record is read
+    """The stage's generations in chunks (``chunk_lengths``), each one compiled call. Every
+    chunk length is compiled first; then each chunk is dispatched before the previous one's record is read
     back (JAX runs the call on its own threads), so the host's work between chunks (the call's
     launch and argument checks, the record's copy, ``progress``) runs while the devices
     compute: on two CPU devices that work is about 1.4 ms a chunk. The programs and their
     inputs are the same as one chunk at a time: so are the results."""
-    lengths = [min(cfg.chunk, cfg.generations - done) for done in range(0, cfg.generations, cfg.chunk)]
+    lengths = chunk_lengths(cfg.generations, cfg.chunk)
     compile_s = 0.0
     executables = {}
     for length in lengths:
