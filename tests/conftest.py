@@ -19,6 +19,13 @@ os.environ.setdefault("WFJAX_COMPILATION_CACHE", "off")
 _CACHE = os.environ.setdefault(
     "WFJAX_TEST_XLA_CACHE", os.path.join(tempfile.gettempdir(), f"wfjax-test-xla-{os.getuid()}")
 )
+# The child processes (the device-count children, the command lines, the notebook's kernel)
+# share it through JAX's own environment variables, read when JAX is imported: a child that
+# compiles a program the suite compiled already, or the last run did, loads it. The key holds
+# XLA_FLAGS (the device count, wfjax's settings), so children of other settings compile their own.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _CACHE)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
 
 # The spinning gather (wfjax.native) is compiled once into the temp folder, not the user's cache.

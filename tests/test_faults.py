@@ -17,8 +17,12 @@ from wfjax import files
 SHORT = ["--generations", "20"]
 
 
-def command(*argv, env=None):
+def command(*argv, env=None, cached=True):
+    """``wfjax *argv`` in a child; ``cached``: loading what the suite compiled (conftest's
+    cache, through JAX's environment variables), else compiling every program."""
     env = {**os.environ, "WFJAX_COMPILATION_CACHE": "off", **(env or {})}
+    if not cached:
+        env.pop("JAX_COMPILATION_CACHE_DIR", None)
     return subprocess.Popen(
         [sys.executable, "-m", "wfjax", *argv],
         stdout=subprocess.PIPE,
@@ -31,12 +35,13 @@ def command(*argv, env=None):
 UNCONSTRAINED = "[requirements]\nmin_phase_margin = 0.0\nmin_gain_margin = 0.0\nmin_delay_margin = 0.0\n"
 
 
-def long_tune(tmp_path, out):
+def long_tune(tmp_path, out, cached=True):
     """A CLI tune that cannot finish before a signal on a loaded machine (about 100 s), of the
     unconstrained problem (these tests are of the signal handling, not the margins' compile)."""
     config = tmp_path / "unconstrained.toml"
     config.write_text(UNCONSTRAINED)
-    return command("tune", "--config", str(config), "--out", str(out), "--force", "--generations", "50000")
+    argv = ("tune", "--config", str(config), "--out", str(out), "--force", "--generations", "50000")
+    return command(*argv, cached=cached)
 
 
 def wait_for(proc, text, timeout=120):
@@ -56,7 +61,7 @@ def test_ctrl_c_exits_130_with_one_line_and_leaves_the_folder_as_it_was(tmp_path
     out = tmp_path / "o"
     out.mkdir()
     (out / "result.json").write_text("earlier")  # replaced only by a finished run
-    proc = long_tune(tmp_path, out)
+    proc = long_tune(tmp_path, out, cached=moment != "compile")  # a signal inside XLA's compile
     wait_for(proc, "compiling first" if moment == "compile" else "[aca] generation")
     if moment == "compile":
         time.sleep(0.5)  # inside the compile
