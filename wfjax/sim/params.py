@@ -15,6 +15,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.extend.core import jaxpr_as_fun
 
 from wfjax.sim import robot as _robot
 from wfjax.sim.config import latency_periods
@@ -130,9 +131,12 @@ class Layout(NamedTuple):
             return fn
 
         def in_memory(*operands):
-            shapes = jax.eval_shape(fn, *operands)
+            # traced once: its jaxpr gives the fallback's shapes and is the branch itself
+            jaxpr, shapes = jax.make_jaxpr(fn, return_shape=True)(*operands)
+            flat, tree = jaxpr_as_fun(jaxpr), jax.tree_util.tree_structure(shapes)
+            computed = lambda *ops: jax.tree_util.tree_unflatten(tree, flat(*jax.tree_util.tree_leaves(ops)))  # noqa: E731
             fallback = lambda *_: jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)  # noqa: E731
-            return jax.lax.cond(t >= 0, fn, fallback, *operands)
+            return jax.lax.cond(t >= 0, computed, fallback, *operands)
 
         return in_memory
 
