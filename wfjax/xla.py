@@ -221,15 +221,17 @@ def one_function(fn, *args):
         return fn(*args)
     import jax.numpy as jnp
 
-    shapes = jax.eval_shape(fn, *args)
+    from wfjax.sim.params import traced_once, zeros_like
+
+    computed, shapes = traced_once(fn, *args)
 
     def body(state):
         trip, _ = state
         inputs, _ = jax.lax.optimization_barrier((args, trip))
-        return trip + 1, fn(*inputs)
+        return trip + 1, computed(*inputs)
 
     trips = jax.lax.optimization_barrier(jnp.int32(1))
-    start = (jnp.int32(0), jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes))
+    start = (jnp.int32(0), zeros_like(shapes))
     return jax.lax.while_loop(lambda state: state[0] < trips, body, start)[1]
 
 

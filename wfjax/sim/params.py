@@ -131,14 +131,27 @@ class Layout(NamedTuple):
             return fn
 
         def in_memory(*operands):
-            # traced once: its jaxpr gives the fallback's shapes and is the branch itself
-            jaxpr, shapes = jax.make_jaxpr(fn, return_shape=True)(*operands)
-            flat, tree = jaxpr_as_fun(jaxpr), jax.tree_util.tree_structure(shapes)
-            computed = lambda *ops: jax.tree_util.tree_unflatten(tree, flat(*jax.tree_util.tree_leaves(ops)))  # noqa: E731
-            fallback = lambda *_: jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)  # noqa: E731
+            computed, shapes = traced_once(fn, *operands)
+            fallback = lambda *_: zeros_like(shapes)  # noqa: E731
             return jax.lax.cond(t >= 0, computed, fallback, *operands)
 
         return in_memory
+
+
+def traced_once(fn, *args):
+    """``fn`` traced once at ``args``: (a function that replays its operations on arguments of
+    the same shapes, the shapes of its result). For a construct that needs the result's shapes
+    before it traces ``fn`` (a conditional's fallback, a loop's initial state): ``jax.eval_shape``
+    then the construct's own trace would trace ``fn`` twice (a rollout's, 0.3-0.5 s). The
+    operations are the same, so is the compiled program."""
+    jaxpr, shapes = jax.make_jaxpr(fn, return_shape=True)(*args)
+    flat, tree = jaxpr_as_fun(jaxpr), jax.tree_util.tree_structure(shapes)
+    return (lambda *a: jax.tree_util.tree_unflatten(tree, flat(*jax.tree_util.tree_leaves(a)))), shapes
+
+
+def zeros_like(shapes):
+    """Zeros of the shapes and dtypes of a pytree of ``jax.ShapeDtypeStruct``."""
+    return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
 
 def sim_params(cfg, dtype=jnp.float32) -> tuple[SimParams, RolloutStatic]:
