@@ -47,7 +47,8 @@ def test_tune_writes_result_and_figures_and_refuses_to_overwrite(tmp_path, capsy
 
 def test_compare_writes_both_and_a_table(tmp_path, capsys):
     out_dir = tmp_path / "cmp"
-    code, out, err = run(capsys, "compare", "--generations", "3", "--out", str(out_dir))
+    # 4 generations: the ACA's program is test_tune_writes_result_and_figures...'s
+    code, out, err = run(capsys, "compare", "--generations", "4", "--out", str(out_dir))
     assert code == 0, err
     for name in cli.COMPARE_FILES:
         assert (out_dir / name).exists()
@@ -295,4 +296,5 @@ def test_a_flat_landscape_is_an_error_not_a_tuned_result(tmp_path, capsys, toml,
     # the API returns the result and says so in its diagnostics; a real run is not flagged
     flat = wfjax.tune(wfjax.load_config(path))
     assert flat.diagnostics["flat_landscape"] and "landscape is flat" in flat.diagnostics["warnings"][0]
-    assert not wfjax.tune(wfjax.TuneConfig(generations=6)).diagnostics["flat_landscape"]
+    real = wfjax.tune(wfjax.TuneConfig(generations=4))  # the program of the command line's tune above
+    assert not real.diagnostics["flat_landscape"]

@@ -228,7 +228,7 @@ def test_a_full_disk_is_one_line_with_exit_1(tmp_path, monkeypatch, capsys):
         raise OSError(28, "No space left on device", str(path))
 
     monkeypatch.setattr(files, "write_text", full)
-    code = cli.main(["tune", "--out", str(tmp_path / "o"), "--generations", "3"])
+    code = cli.main(["tune", "--out", str(tmp_path / "o"), "--generations", "4"])  # test_cli's program
     err = capsys.readouterr().err
     assert code == 1
     assert (
