@@ -133,11 +133,12 @@ def test_a_footprint_inside_the_wheels_is_reported():
 def test_a_candidates_margins_are_the_same_bits_in_any_batch(latency):
     # Each device computes the margins of its own block of candidates (Objective.fitness): a
     # candidate's margins, and so its penalty, must not depend on the block it lands in
-    # (vector lanes, the scalar remainder, the block size).
+    # (vector lanes, the scalar remainder, the block size): one candidate, one vector of 8,
+    # a vector and a remainder, a device's block of 50 on two devices (each size a compile).
     model = MODEL._replace(latency=latency)
     pool = np.random.default_rng(3).uniform(0.0, 2.0, (64, 3)).astype(np.float32)
     whole = margins.margins(pool, model)
-    for size in (1, 3, 8, 13, 26, 32):
+    for size in (1, 8, 13, 26):
         for start in range(0, 64 - size + 1, 11):
             part = margins.margins(pool[start : start + size], model)
             for field, a, b in zip(margins.Margins._fields, whole, part, strict=True):
