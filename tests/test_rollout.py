@@ -582,3 +582,32 @@ def test_the_wall_geometry_one_wall_at_a_time_gives_the_bits_of_the_reductions(c
     chex.assert_trees_all_equal(unrolled, reduced)
     progress = np.asarray(reduced[0].progress)
     assert (progress > 100.0).sum() > 10 and np.asarray(reduced[0].straight_steps)[progress > 100.0].min() > 0
+
+
+def test_a_kept_value_is_traced_once_and_is_its_functions_value():
+    # sim.Layout.kept and xla.one_function need their function's shapes before the construct
+    # that traces it (a conditional's fallback, a loop's start): traced_once traces it once.
+    import jax.numpy as jnp
+
+    from wfjax.sim.params import Layout, traced_once
+
+    calls = []
+
+    def function():  # a new function each time: JAX caches a function's trace
+        def fn(x, y):
+            calls.append(1)
+            return {"wave": jnp.sin(x) * y, "total": jnp.sum(x)}
+
+        return fn
+
+    x, y = jnp.linspace(0.0, 1.0, 5), jnp.float32(2.0)
+    expected = function()(x, y)
+    calls.clear()
+    replay, shapes = traced_once(function(), x, y)
+    assert len(calls) == 1
+    chex.assert_trees_all_equal_shapes_and_dtypes(shapes, expected)
+    chex.assert_trees_all_equal(replay(x, y), expected)
+    calls.clear()
+    kept = jax.jit(lambda x, y: Layout(cpu=True).kept(jnp.int32(0), function())(x, y))(x, y)
+    assert len(calls) == 1  # once for the conditional and its fallback's shapes
+    chex.assert_trees_all_equal(kept, expected)
