@@ -354,11 +354,11 @@ def _concat(a: History, b: History) -> History:
 
 def _run_chunks(cfg, optimizer, opt_params, carry, objective, args, progress):
     """The stage's generations in chunks (``chunk_lengths``), each one compiled call. Every
-    chunk length is compiled first; then each chunk is dispatched before the previous one's record is read
-    back (JAX runs the call on its own threads), so the host's work between chunks (the call's
-    launch and argument checks, the record's copy, ``progress``) runs while the devices
-    compute: on two CPU devices that work is about 1.4 ms a chunk. The programs and their
-    inputs are the same as one chunk at a time: so are the results."""
+    chunk length is compiled first; then each chunk is dispatched before the previous one's
+    record is read back (JAX runs the call on its own threads), so the host's work between
+    chunks (the call's launch and argument checks, the record's copy, ``progress``) runs while
+    the devices compute: on two CPU devices that work is about 1.4 ms a chunk. The programs and
+    their inputs are the same as one chunk at a time: so are the results."""
     lengths = chunk_lengths(cfg.generations, cfg.chunk)
     compile_s = 0.0
     executables = {}
