@@ -2,6 +2,7 @@
 tables must still name the Python function whose code each fused kernel holds."""
 
 import importlib.util
+import time
 from pathlib import Path
 
 import jax
@@ -56,3 +57,40 @@ def test_evaluate_anatomy_reads_each_devices_kernels_from_the_trace():
     assert out["return"] >= 0 and out["start_skew"] >= 0, out
     # the devices meet in an all-gather, which waits for the slower one
     assert all(out[f"device_{d}_gather_wait"] > 0 for d in devices) == (len(devices) > 1), out
+
+
+def test_the_compile_census_records_each_compile_and_cache_load(tmp_path, monkeypatch):
+    spec = importlib.util.spec_from_file_location(
+        "wfjax_bench_census", Path(__file__).parent.parent / "benchmarks" / "compile_census.py"
+    )
+    census = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(census)
+    monkeypatch.setenv("WFJAX_COMPILE_CENSUS", str(tmp_path))
+    census.listen()
+
+    unique = float(time.time_ns() % 999_983)  # a program no other test, nor an earlier run, compiled
+
+    def function():  # a new function each time, of one name
+        def odd_polynomial(x):
+            return x * x * x - unique * x
+
+        return odd_polynomial
+
+    x = jnp.linspace(0.0, 1.0, 37)
+    census._state["test"] = "tests/x.py::t"
+    try:
+        jax.jit(function())(x)
+        jax.jit(function())(x)  # the same program: loaded from the suite's persistent cache
+    finally:
+        census._state["test"] = None
+        census._state["out"].close()
+        census._state["out"] = None
+    records = census.read(str(tmp_path))
+    assert [(r["fun"], r["hit"], r["test"]) for r in records] == [
+        ("jit(odd_polynomial)", False, "tests/x.py::t"),
+        ("jit(odd_polynomial)", True, "tests/x.py::t"),
+    ]
+    assert all(r["s"] > 0 for r in records)
+    text = census.tables(records)
+    assert text.startswith("1 compiles") and "1 loaded from the persistent cache" in text
+    assert "jit(odd_polynomial)" in text and "tests/x.py" in text
