@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import wfjax
-from wfjax import margins
+from wfjax import margins, objective
 
 TUNED = (0.37109, 0.09646, 0.28046)  # phase margin 21.04 deg, delay margin 69 ms
 DAMPED = (0.2115, 0.1501, 0.2334)  # 30.4 deg, 120 ms
@@ -40,6 +40,24 @@ def test_feasible_gains_keep_their_fitness_and_infeasible_ones_rank_below_every_
     assert got[1] > WORST >= nominal.max()
     # NaN gains: phase margin -inf (its shortfall capped), delay margin 0 (a shortfall of 1)
     assert got[2] == pytest.approx(WORST * (1 + margins.MAX_VIOLATION + 1), rel=1e-6)
+
+
+@pytest.mark.parametrize("precision", ["float32", "float64"])
+def test_the_penalty_on_a_runs_own_fitness_gives_the_bits_of_evaluate(precision):
+    # a result's final scoring penalises its summaries' fitness (objective.penalised) instead of
+    # running the rollouts again: the bits of evaluate, for feasible and infeasible gains
+    cfg = wfjax.TuneConfig(simulation=wfjax.SimulationConfig(precision=precision))
+    rng = np.random.default_rng(3)
+    gains = np.concatenate([[DAMPED, TUNED, (np.nan, 0.1, 0.1)], rng.uniform(0, 0.4, (9, 3))])
+    want = wfjax.evaluate(gains, cfg)
+    assert (want <= WORST).sum() >= 2 and (want > WORST).sum() >= 2  # both kinds
+    nominal = wfjax.summarize(gains, cfg).fitness
+    with objective.precision_scope(cfg):
+        obj, args = objective.nominal(cfg, batch=len(gains))
+        got = objective.penalised(obj, objective.as_gain_batch(gains, precision), nominal, args)
+    np.testing.assert_array_equal(np.asarray(got), want)
+    with pytest.raises(ValueError, match="penalised is for a nominal objective with requirements"):
+        objective.penalised(obj._replace(requirements=None), gains, nominal, args)
 
 
 def test_the_robust_aggregate_is_penalised_too():

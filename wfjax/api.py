@@ -400,14 +400,21 @@ def _with_spin_gather(obj: objective.Objective, run: Plan) -> objective.Objectiv
 
 def _final_scores(gains, cfg):
     """Of the final (S, 3) gains: the nominal Summary, the objective's fitness and the fitness
-    of each one's perturbed draws (S, DRAWS), in one call with the gains themselves (two with
-    ``cfg.robust``)."""
+    of each one's perturbed draws (S, DRAWS), in one call with the gains themselves; with
+    ``[requirements]`` a second program penalises the summaries' fitness (the margins alone,
+    ``objective.penalised``), with ``cfg.robust`` a second call scores the scenarios."""
     draws = diagnostics.perturbed_gains(gains).reshape(-1, 3)
     batch = np.concatenate([gains, draws])
     summaries = summarize(batch, cfg)
-    penalised_or_robust = cfg.robust.samples or cfg.requirements.active
-    # evaluate's fitness, compiled with the ray cast's reduction: one call, so the shorter compile
-    fitness = _score(cfg, batch, None, _fitness_call) if penalised_or_robust else summaries.fitness
+    if cfg.robust.samples:  # evaluate's fitness, compiled with the ray cast's reduction (one call)
+        fitness = _score(cfg, batch, None, _fitness_call)
+    elif cfg.requirements.active:  # the summaries' fitness, penalised: its rollouts are run already
+        nominal = summaries.fitness
+        fitness = _score(
+            cfg, batch, None, lambda obj, args, b: objective.penalised(obj, b, nominal, args), nominal=True
+        )
+    else:
+        fitness = summaries.fitness
     n = gains.shape[0]
     summaries = jax.tree_util.tree_map(lambda a: a[:n], summaries)
     return summaries, fitness[:n], fitness[n:].reshape(n, -1)

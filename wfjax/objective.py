@@ -295,6 +295,24 @@ def fitness(objective: Objective, gains, args):
 
 
 @functools.partial(jax.jit, static_argnames=("objective",))
+def penalised(objective: Objective, gains, nominal_fitness, args):
+    """A nominal ``objective``'s fitness of (N, 3) ``gains`` from their (N,) unpenalised
+    ``nominal_fitness`` (computed already: a result's summaries): the ``[requirements]``'
+    penalty alone, the bits of ``fitness`` without its rollouts (a candidate's margins are the
+    same bits in any program: tests/test_margins.py). A tune's final scoring: a program of the
+    margins, not of the margins and the rollouts again (its compile 1.2 against 2.2 s)."""
+    if objective.kind != "nominal" or objective.requirements is None:
+        state = "on" if objective.requirements else "off"
+        raise ValueError(
+            f"objective.kind={objective.kind!r} with requirements {state} is invalid: penalised is "
+            "for a nominal objective with requirements"
+        )
+    model, requirements = objective.requirements
+    worst = sim.worst_fitness(args[0], objective.static)
+    return margins.penalized(nominal_fitness, gains, model, requirements, worst)
+
+
+@functools.partial(jax.jit, static_argnames=("objective",))
 def value_and_gradient(objective: Objective, gains, args):
     """Compiled ``objective.value_and_gradient``."""
     return objective.value_and_gradient(gains, args)
