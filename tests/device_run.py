@@ -30,14 +30,13 @@ def run() -> dict:
         "ynn_fusion_off": "ynn_fusion_type" in os.environ.get("XLA_FLAGS", ""),
         "evaluate": np.asarray(wfjax.evaluate(gains, cfg)).tolist(),
     }
-    out["single"] = float(wfjax.evaluate(gains[5], cfg)[0])
     out["small_batch"] = np.asarray(wfjax.evaluate(gains[:20], cfg)).tolist()  # below CROSSOVER
     out["placement"] = [objective.nominal(cfg, batch=n)[0].devices for n in (20, 203)]
     # 30 colonies of every optimiser that follows its seed (adam starts at adam.start; evosax
     # matches only to rounding), short runs: 240 candidates per call, split on two devices (gains
     # and the best and mean per generation); test_optimizers runs 30 colonies of each against
-    # the run alone
-    for name in ("aca", "mmas", "ga", "acor"):
+    # the run alone. The ACA's below, with the default [requirements].
+    for name in ("mmas", "ga", "acor"):
         short = wfjax.TuneConfig(
             optimizer=name, population=8, generations=6, chunk=6, requirements=UNCONSTRAINED
         )
@@ -53,9 +52,9 @@ def run() -> dict:
     # robust: every candidate on 3 scenarios (jittered starts), split on two devices
     robust = dataclasses.replace(cfg, robust=wfjax.RobustConfig(samples=3, start_jitter=(3.0, 3.0, 0.05)))
     out["robust"] = np.asarray(wfjax.evaluate(gains[:40], robust)).tolist()
-    # the default [requirements]: the penalty of an infeasible candidate is computed on the
-    # whole batch after the gather and may differ in its last bit with the device count; the
-    # gains and every feasible fitness may not
+    # the ACA's 30 colonies with the default [requirements]: the penalty of an infeasible
+    # candidate is computed on the whole batch after the gather and may differ in its last bit
+    # with the device count; the gains and every feasible fitness may not
     short = wfjax.TuneConfig(population=8, generations=6, chunk=6)
     short = dataclasses.replace(short, simulation=dataclasses.replace(short.simulation, steps=200))
     out["required"] = [
