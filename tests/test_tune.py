@@ -26,24 +26,23 @@ def test_same_seed_bit_identical_other_seed_differs():
 
 @pytest.mark.parametrize("optimizer", ["aca", "ga"])
 def test_chunking_does_not_change_results(optimizer):
-    cfg = dataclasses.replace(SHORT, optimizer=optimizer, generations=23)  # no equal split
+    cfg = dataclasses.replace(SHORT, optimizer=optimizer, generations=23)
     whole = wfjax.tune(dataclasses.replace(cfg, chunk=23))
-    pieces = wfjax.tune(dataclasses.replace(cfg, chunk=7))  # 7 + 7 + 7 + 2: two programs
+    pieces = wfjax.tune(dataclasses.replace(cfg, chunk=7))  # 7 + 7 + 7 + 2: one program, other trips
     assert whole.gains == pieces.gains
     chex.assert_trees_all_equal(whole.history, pieces.history)
+    # a run of another length, the same structure: the same program (its trip count an argument)
+    shorter = wfjax.tune(dataclasses.replace(cfg, chunk=7, generations=9))  # 7 + 2
+    assert shorter.timing.compile_s == 0.0
+    chex.assert_trees_all_equal(shorter.history, type(whole.history)(*(a[:9] for a in whole.history)))
 
 
 @given(generations=st.integers(1, 2000), chunk=st.integers(1, 300))
-def test_a_run_is_split_into_equal_chunks_where_it_can_be(generations, chunk):
+def test_a_run_is_called_in_chunks_of_chunk_and_the_rest(generations, chunk):
     lengths = driver.chunk_lengths(generations, chunk)
-    assert sum(lengths) == generations and max(lengths) <= chunk
-    fewest = -(-generations // chunk)
-    equal = [c for c in range(fewest, 2 * fewest + 1) if generations % c == 0]
-    if equal:  # one program: the fewest equal calls
-        assert lengths == [generations // equal[0]] * equal[0]
-    else:  # chunks of ``chunk`` and the rest: two programs
-        assert lengths[:-1] == [chunk] * (len(lengths) - 1) and lengths[-1] < chunk
-    assert driver.chunk_lengths(60, 50) == [30, 30] and driver.chunk_lengths(61, 50) == [50, 11]
+    assert sum(lengths) == generations and lengths[:-1] == [chunk] * (len(lengths) - 1)
+    assert 1 <= lengths[-1] <= chunk
+    assert driver.chunk_lengths(61, 50) == [50, 11] and driver.chunk_lengths(60, 30) == [30, 30]
 
 
 def test_result_fitness_is_evaluate_of_gains_and_history_is_consistent():

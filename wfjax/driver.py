@@ -1,12 +1,13 @@
-"""The generation loop: S colonies, one compiled ``lax.scan`` over generations.
+"""The generation loop: S colonies, one compiled loop over generations.
 
-A run is compiled once per chunk length (AOT, kept in a bounded cache, so a second run with
-the same structure does not recompile) and called chunk by chunk so that progress can be
-reported; the key of generation g is ``fold_in(key(seed), g)``, so chunking never changes
-results. Each generation is ask -> score all S x N candidates through the Objective in one
-call -> tell, inside the scan; the colonies' optimiser params are traced and vmapped, so
-colonies that differ only in numbers share the program. A chain ("aca+adam") runs its
-stages one after another, each later stage starting from the best gains so far.
+A run's structure is compiled once (AOT, kept in a bounded cache: a second run with the same
+structure, of any length, does not recompile; the chunk's trip count is an argument) and
+called chunk by chunk so that progress can be reported; the key of generation g is
+``fold_in(key(seed), g)``, so chunking never changes results. Each generation is ask -> score
+all S x N candidates through the Objective in one call -> tell, inside the loop; the
+colonies' optimiser params are traced and vmapped, so colonies that differ only in numbers
+share the program. A chain ("aca+adam") runs its stages one after another, each later stage
+starting from the best gains so far.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ Progress = Callable[[int, int, float, float], None]
 
 
 class Carry(NamedTuple):
-    """The scan's carry for S colonies (every leaf has a leading S axis)."""
+    """The generation loop's carry for S colonies (every leaf has a leading S axis)."""
 
     opt_state: Any
     best_gains: jax.Array  # (S, 3) float32
@@ -78,39 +79,54 @@ def _keep_dtype(new, old):
 
 
 def chunk_lengths(generations: int, chunk: int) -> list[int]:
-    """The generations of each compiled call of a run: equal calls of at most ``chunk`` where
-    some number of calls up to twice the fewest divides ``generations`` (60 generations in
-    chunks of 50: two calls of 30, one program), else calls of ``chunk`` and a shorter last
-    one (a second program). Chunking never changes results (tests/test_tune.py)."""
-    fewest = -(-generations // chunk)
-    for calls in range(fewest, 2 * fewest + 1):
-        if generations % calls == 0:
-            return [generations // calls] * calls
+    """The generations of each call of a run: ``chunk`` each and what is left in the last (61
+    in chunks of 50: 50 and 11). Every call runs the same program (``_chunk``'s trip count is
+    an argument), and chunking never changes results (tests/test_tune.py)."""
     return [min(chunk, generations - done) for done in range(0, generations, chunk)]
 
 
-def _chunk(carry, first, args, opt_params, optimizer, objective, length):
+def _chunk(carry, first, count, args, opt_params, optimizer, objective, capacity):
+    """``count`` generations (a traced int, 1 to ``capacity``) from generation ``first``: the
+    carry after them and their records, in buffers of ``capacity`` rows (the rows past
+    ``count`` zeros). The loop's trip count is an argument, so every chunk length of a run's
+    structure is one program (a run of 61 generations in chunks of 50, a resumed run, runs of
+    other lengths), each generation the very operations a scan over them would compile."""
+    from wfjax.sim.params import traced_once, zeros_like
+
     step = lambda c, g: _generation(optimizer, objective, args, opt_params, c, g)  # noqa: E731
-    return jax.lax.scan(step, carry, first + jnp.arange(length))
+    generation, (_, shapes) = traced_once(step, carry, first)
+    rows = jax.tree_util.tree_map(lambda s: jax.ShapeDtypeStruct((capacity, *s.shape), s.dtype), shapes)
+
+    def body(state):
+        done, carry, records = state
+        carry, record = generation(carry, first + done)
+        put = lambda rows, row: jax.lax.dynamic_update_index_in_dim(rows, row, done, 0)  # noqa: E731
+        return done + 1, carry, jax.tree_util.tree_map(put, records, record)
+
+    start = (jnp.zeros((), jnp.int32), carry, zeros_like(rows))
+    _, carry, records = jax.lax.while_loop(lambda state: state[0] < count, body, start)
+    return carry, records
 
 
-_chunk_jit = jax.jit(_chunk, static_argnames=("optimizer", "objective", "length"))
+_chunk_jit = jax.jit(_chunk, static_argnames=("optimizer", "objective", "capacity"))
 _COMPILED: collections.OrderedDict = collections.OrderedDict()  # LRU of compiled chunks
 _COMPILED_MAX = 32
 
 
-def _compiled_chunk(carry, first, args, opt_params, optimizer, objective, length):
-    """AOT-compile (and cache) a chunk; return (executable, compile seconds)."""
+def _compiled_chunk(carry, args, opt_params, optimizer, objective, capacity):
+    """AOT-compile (and cache) a chunk of at most ``capacity`` generations; return (executable,
+    compile seconds). The executable takes ``(carry, first, count, args, opt_params)``."""
     signature = jax.tree_util.tree_map(
-        lambda a: (jnp.shape(a), jnp.result_type(a)), (carry, first, args, opt_params)
+        lambda a: (jnp.shape(a), jnp.result_type(a)), (carry, args, opt_params)
     )
-    cache_key = (optimizer, objective, length, str(signature), jax.config.jax_enable_x64)
+    cache_key = (optimizer, objective, capacity, str(signature), jax.config.jax_enable_x64)
     if cache_key in _COMPILED:
         _COMPILED.move_to_end(cache_key)
         return _COMPILED[cache_key], 0.0
     start = time.perf_counter()
+    number = np.int32(0)
     executable = _chunk_jit.lower(
-        carry, first, args, opt_params, optimizer=optimizer, objective=objective, length=length
+        carry, number, number, args, opt_params, optimizer=optimizer, objective=objective, capacity=capacity
     ).compile()
     check_memory(executable, carry.best_fitness.shape[0])
     _COMPILED[cache_key] = executable
@@ -343,8 +359,7 @@ def _first_carry(cfg, optimizer, seeds, opt_params, objective, args):
     check_memory_estimate(len(seeds) * cfg.population, len(seeds), state_bytes, cfg.optimizer.split("+")[0])
     with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
         init = pool.submit(_init_carry, optimizer, seeds, opt_params)
-        length = chunk_lengths(cfg.generations, cfg.chunk)[0]
-        _, seconds = _compiled_chunk(shapes, np.int32(0), args, opt_params, optimizer, objective, length)
+        _, seconds = _compiled_chunk(shapes, args, opt_params, optimizer, objective, cfg.chunk)
         return init.result(), seconds
 
 
@@ -353,27 +368,20 @@ def _concat(a: History, b: History) -> History:
 
 
 def _run_chunks(cfg, optimizer, opt_params, carry, objective, args, progress):
-    """The stage's generations in chunks (``chunk_lengths``), each one compiled call. Every
-    chunk length is compiled first; then each chunk is dispatched before the previous one's
+    """The stage's generations in chunks (``chunk_lengths``), each a call of the one compiled
+    program, which is compiled first; then each chunk is dispatched before the previous one's
     record is read back (JAX runs the call on its own threads), so the host's work between
     chunks (the call's launch and argument checks, the record's copy, ``progress``) runs while
     the devices compute: on two CPU devices that work is about 1.4 ms a chunk. The programs and
     their inputs are the same as one chunk at a time: so are the results."""
     lengths = chunk_lengths(cfg.generations, cfg.chunk)
-    compile_s = 0.0
-    executables = {}
-    for length in lengths:
-        if length not in executables:
-            executables[length], seconds = _compiled_chunk(
-                carry, np.int32(0), args, opt_params, optimizer, objective, length
-            )
-            compile_s += seconds
+    executable, compile_s = _compiled_chunk(carry, args, opt_params, optimizer, objective, cfg.chunk)
     records = []
-    in_flight = None  # (carry, record, generations done) of the chunk the devices are running
+    in_flight = None  # (carry, record, length, generations done) of the chunk the devices are running
 
     def collect(chunk):
-        chunk_carry, record, done = chunk
-        record = jax.device_get(record)
+        chunk_carry, record, length, done = chunk
+        record = tuple(rows[:length] for rows in jax.device_get(record))
         records.append(record)
         if progress is not None:
             best_now = float(np.min(record[0][-1]))
@@ -385,9 +393,9 @@ def _run_chunks(cfg, optimizer, opt_params, carry, objective, args, progress):
         done = 0
         try:
             for length in lengths:
-                carry, record = executables[length](carry, np.int32(done), args, opt_params)
+                carry, record = executable(carry, np.int32(done), np.int32(length), args, opt_params)
                 done += length
-                previous, in_flight = in_flight, (carry, record, done)
+                previous, in_flight = in_flight, (carry, record, length, done)
                 if previous is not None:
                     collect(previous)
             last, in_flight = in_flight, None
