@@ -19,6 +19,7 @@ def run_with_devices(*counts: int) -> list[dict]:
     return run_json(*[([str(HELPER), str(c)], {}) for c in counts])
 
 
+@pytest.mark.slow
 def test_identical_results_on_one_and_two_devices():
     one, two = run_with_devices(1, 2)
     assert (one.pop("devices"), two.pop("devices")) == (1, 2)
@@ -85,6 +86,7 @@ def test_tune_many_rejects_configs_that_differ_elsewhere():
         wfjax.tune_many([])
 
 
+@pytest.mark.slow
 @pytest.mark.xla  # plain JAX (YNNPACK on) rounds a big batch otherwise: see wfjax.xla
 def test_a_colony_does_not_depend_on_how_many_share_the_call():
     # 24 colonies x 50 ants: 1200 candidates per call, far past the batch size at which XLA's

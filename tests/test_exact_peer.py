@@ -100,6 +100,7 @@ def test_a_changed_constant_is_seen():
     assert np.sum(got != wfjax.evaluate(gain_sets(), cfg)) >= 6  # of 12: those the filter touches
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(importlib.util.find_spec("numba") is None, reason="numba is in the bench extra")
 def test_the_compiled_peer_gives_the_bits_of_evaluate_on_the_default_and_euler_runs():
     rng = np.random.default_rng(0)

@@ -56,6 +56,7 @@ def wait_for(proc, text, timeout=120):
     raise AssertionError(f"never printed {text!r}")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("moment", ["compile", "run"])
 def test_ctrl_c_exits_130_with_one_line_and_leaves_the_folder_as_it_was(tmp_path, moment):
     out = tmp_path / "o"
@@ -304,6 +305,7 @@ def test_long_trajectories_are_decimated_for_plotting():
     assert len(plotting._thin(np.arange(500))) == 500  # short ones are drawn whole
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_a_study_after_a_batch_and_resume_finishes_it(tmp_path):
     study = tmp_path / "s.toml"
     study.write_text(

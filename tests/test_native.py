@@ -49,6 +49,7 @@ def run_two_devices(*envs: dict) -> list[dict]:
     return run_json(*[(["-c", TWO_DEVICES], env) for env in envs])
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not HAS_COMPILER, reason="no C++ compiler: wfjax uses XLA's all-gather")
 def test_spin_gather_gives_the_bytes_and_the_runs_of_xlas_all_gather():
     spin, xla = run_two_devices({}, {native.ENV_SWITCH: "off"})

@@ -5,10 +5,12 @@ from pathlib import Path
 
 import nbclient
 import nbformat
+import pytest
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 
 
+@pytest.mark.slow
 def test_exploration_notebook_executes(tmp_path):
     source = NOTEBOOKS / "exploration.ipynb"
     shutil.copy(source, tmp_path / source.name)

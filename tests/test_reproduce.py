@@ -60,6 +60,7 @@ def test_corner_metrics_on_a_known_run():
     )
 
 
+@pytest.mark.slow
 def test_reproduce_writes_a_report_and_an_interrupted_one_resumes_to_it(tmp_path, capsys, monkeypatch):
     # One uninterrupted run (its report checked), then one stopped after two stages and resumed.
     import json

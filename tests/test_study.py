@@ -141,6 +141,7 @@ def free_port() -> int:
         return sock.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_two_processes_under_jax_distributed_give_the_same_table(uninterrupted, tmp_path):
     path = tmp_path / "small.toml"
     path.write_text(STUDY_TOML)
