@@ -135,6 +135,21 @@ def test_threefry_unrolling_does_nothing_where_jax_internals_are_missing(monkeyp
     assert xla.unroll_threefry() is True
 
 
+def test_a_late_apply_decides_once(monkeypatch):
+    # After a late start every entry point calls apply() again: it must not redo the checks,
+    # re-register the lowering or warn again (it cost 120 us a call)
+    for name, value in (("applied", False), ("warned", False), ("refused", False)):
+        monkeypatch.setitem(xla._state, name, value)
+    monkeypatch.setattr(xla, "with_flags", lambda flags: flags + " --a-flag-not-set-yet")
+    monkeypatch.setattr(xla, "backends_started", lambda: True)
+    lowered = []
+    monkeypatch.setattr(xla, "unroll_threefry", lambda: lowered.append(1) or True)
+    with pytest.warns(UserWarning, match="JAX started before wfjax could set its XLA flags"):
+        assert xla.apply() is False
+    assert xla.apply() is False and xla.apply() is False
+    assert lowered == [1] and xla._state["refused"] and not xla.active()
+
+
 def test_backends_started_falls_back_to_not_started_without_jax_internals(monkeypatch):
     import jax.numpy as jnp
     from jax._src import xla_bridge

@@ -76,7 +76,7 @@ SMALL_LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold"
 SMALL_LOOP_BYTES = 1 << 30
 EXTRA_OPTIONS = "--xla_backend_extra_options"
 
-_state = {"applied": False, "warned": False}
+_state = {"applied": False, "warned": False, "refused": False}
 
 
 def opted_out() -> bool:
@@ -159,8 +159,8 @@ def _warn_once(message: str) -> None:
 
 
 def apply() -> bool:
-    """Turn wfjax's XLA settings on, once per process (later calls are free). Call it before
-    JAX's first computation.
+    """Turn wfjax's XLA settings on, once per process (later calls are free, as they are once it
+    has refused). Call it before JAX's first computation.
 
     Returns:
         Whether the settings are on: False with ``WFJAX_XLA=off`` (silently), with a JAX
@@ -171,12 +171,15 @@ def apply() -> bool:
         return True
     if opted_out():
         return False
+    if _state["refused"]:  # too late or an untested JAX: it stays so (120 us a call to find again)
+        return False
     if not tested():
         _warn_once(
             f"wfjax: JAX {jax.__version__} is not a release wfjax's XLA settings were measured on "
             f"({', '.join(f'{a}.{b}' for a, b in TESTED_JAX)}); running plain JAX (slower on the CPU; "
             f"set {ENV_SWITCH}=off to silence this)"
         )
+        _state["refused"] = True
         return False
     flags = os.environ.get("XLA_FLAGS", "")
     wanted = with_flags(flags)
@@ -187,6 +190,7 @@ def apply() -> bool:
             "colony's result may depend on how many colonies share the call; call wfjax.use_cpu_cores() "
             f"(or wfjax.xla.apply()) before using JAX, or set {ENV_SWITCH}=off for plain JAX"
         )
+        _state["refused"] = True
         return False
     os.environ["XLA_FLAGS"] = wanted
     unroll_threefry()
