@@ -216,6 +216,39 @@ def evaluate_tax(cfg, rounds, per_chunk=50):
     return paired_with_peer(cfg, rounds, per_chunk, other=lambda g: wfjax.evaluate(g, cfg))
 
 
+def evaluate_wrapper_us(cfg, calls=1500, rounds=3):
+    """What ``wfjax.evaluate``'s Python adds to its compiled call (the checks, the cached
+    objective, the precision scope, the copy back), us: ``rounds`` rounds of ``calls`` calls of
+    each, alternating one by one (so both see the machine's same phase); medians. The rest of
+    evaluate's time is the compiled call itself: its launch on the devices and the scoring."""
+    from wfjax import api
+
+    gains = np.random.default_rng(1).uniform(0, 1, (cfg.population, 3))
+    with objective.precision_scope(cfg):
+        batch = objective.as_gain_batch(gains, cfg.simulation.precision)
+        obj, args = objective.from_config(cfg, None, len(batch), unrolled_cast=True)
+
+    def compiled():  # evaluate's own program, called directly
+        with objective.precision_scope(cfg):
+            return jax.device_get(api._one_call_fitness(obj, args, batch))
+
+    assert np.asarray(compiled()).tobytes() == np.asarray(wfjax.evaluate(gains, cfg)).tobytes()
+    out = {"evaluate_us": [], "compiled_call_us": []}
+    for _ in range(rounds):
+        a, b = [], []
+        for _ in range(calls):
+            start = time.perf_counter()
+            wfjax.evaluate(gains, cfg)
+            a.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            compiled()
+            b.append(time.perf_counter() - start)
+        out["evaluate_us"].append(1e6 * float(np.median(a)))
+        out["compiled_call_us"].append(1e6 * float(np.median(b)))
+    out["wrapper_us"] = [e - c for e, c in zip(out["evaluate_us"], out["compiled_call_us"], strict=True)]
+    return out
+
+
 def minimize_tax(cfg, rounds, per_chunk=50, chunks=4):
     """``wfjax.minimize`` of a user's function against ``tune`` on the same objective: the
     course's rollouts written with ``wfjax.sim`` (its parameters host constants, as a user's
@@ -566,6 +599,7 @@ def main(argv=None):
     out["synchronisation"] = synchronisation_us()
     out["evaluate_tax_50"] = evaluate_tax(cfg, 10 if args.quick else 30)
     out["evaluate_tax_1000"] = evaluate_tax(big, 5 if args.quick else 15, per_chunk=10)
+    out["evaluate_wrapper_50"] = evaluate_wrapper_us(cfg, 500 if args.quick else 1500)
     out["minimize_tax_50"] = minimize_tax(cfg, 5 if args.quick else 15)
 
     # 4b. The scalar peers, and a check that they all compute the same simulation.
@@ -646,6 +680,7 @@ def markdown(o) -> str:
         rows.append(f"| {label} | {o[key]:.2f} | {o[key] / aca:.1f}x |")
     t = o["time_to_target"]
     pw, pk, sy = o["paired_with_peer_50"], o["paired_with_peer_1000"], o["synchronisation"]
+    ew = o.get("evaluate_wrapper_50")
     rows += [
         "",
         f"At 1000 candidates x 800 steps: wfjax ACA {o['aca_ms_per_generation_1000']:.1f} ms, "
@@ -677,7 +712,16 @@ def markdown(o) -> str:
             f"(evaluate / generation {1 / o[k]['ratio_median']:.2f}x)"
             for n, k in ((50, "evaluate_tax_50"), (1000, "evaluate_tax_1000"))
         )
-        + ".",
+        + "."
+        + (
+            " Of evaluate at 50, its Python around the compiled call: "
+            + ", ".join(
+                f"{w:.0f} us of {e:.0f}" for w, e in zip(ew["wrapper_us"], ew["evaluate_us"], strict=True)
+            )
+            + " (alternating call by call, three rounds)."
+            if ew
+            else ""
+        ),
         *(
             [
                 "`wfjax.minimize` of a user's function (the course's rollouts, written with "
