@@ -39,7 +39,7 @@ def test_identical_results_on_one_and_two_devices():
 
 
 def test_tune_seeds_equals_tune_for_each_seed():
-    cfg = wfjax.TuneConfig(generations=15, chunk=5)
+    cfg = wfjax.TuneConfig(generations=15)
     many = wfjax.tune_seeds(cfg, [3, 8, 21])
     assert [r.seed for r in many] == [3, 8, 21]
     for result in many:
@@ -63,7 +63,7 @@ def test_use_cpu_cores_after_start_warns_and_keeps_devices():
 
 
 def test_tune_many_runs_different_aca_settings_in_one_program():
-    base = wfjax.TuneConfig(generations=12, chunk=6)
+    base = wfjax.TuneConfig(generations=12)
     configs = [
         dataclasses.replace(base, seed=1),
         dataclasses.replace(base, seed=2, aca=wfjax.ACAConfig(beta=1.0, evaporation=0.5)),

@@ -97,7 +97,7 @@ def test_tune_result_carries_diagnostics_that_match_a_separate_computation(tmp_p
 
     with monkeypatch.context() as patch:  # a result needs no trajectory (one compile fewer)
         patch.setattr(objective, "trace", no_trajectory)
-        result = wfjax.tune(dataclasses.replace(CFG, generations=20, chunk=10))
+        result = wfjax.tune(dataclasses.replace(CFG, generations=20))
     d = result.diagnostics
     want = diagnostics.behaviour(wfjax.simulate(result.gains, CFG), CFG)
     assert d["straight_steps"] == want["straight_steps"]

@@ -13,7 +13,9 @@ from hypothesis import strategies as st
 import wfjax
 from wfjax import driver
 
-SHORT = wfjax.TuneConfig(generations=20, chunk=10)
+# the default chunk of 50: a run of any length of the default structure is one program, which
+# the default runs here and in other files share
+SHORT = wfjax.TuneConfig(generations=20)
 
 
 def test_same_seed_bit_identical_other_seed_differs():
@@ -117,15 +119,16 @@ def test_from_json_errors(tmp_path):
 
 def test_progress_is_reported_per_chunk():
     calls = []
-    wfjax.tune(SHORT, progress=lambda done, total, best, mean: calls.append((done, total)))
-    assert calls == [(10, 20), (20, 20)]
+    cfg = dataclasses.replace(SHORT, generations=110)
+    wfjax.tune(cfg, progress=lambda done, total, best, mean: calls.append((done, total)))
+    assert calls == [(50, 110), (100, 110), (110, 110)]
 
 
 def test_an_interrupt_while_the_next_chunk_runs_leaves_later_runs_exact():
     # The driver dispatches chunk k+1 before it reads chunk k's record back and calls
     # progress: an interrupt raised there must wait for the running chunk (whose devices may
     # be meeting in the spinning gather) and leave the next run as a fresh process's.
-    cfg = dataclasses.replace(SHORT, generations=30)
+    cfg = dataclasses.replace(SHORT, generations=150)
     calls = []
 
     def interrupt(done, total, best, mean):
@@ -134,7 +137,7 @@ def test_an_interrupt_while_the_next_chunk_runs_leaves_later_runs_exact():
 
     with pytest.raises(KeyboardInterrupt):
         wfjax.tune(cfg, progress=interrupt)
-    assert calls == [10]
+    assert calls == [50]
     again, fresh = wfjax.tune(cfg), wfjax.tune(cfg)
     assert again.gains == fresh.gains
     chex.assert_trees_all_equal(again.history, fresh.history)
