@@ -135,10 +135,12 @@ def test_nan_fitness_never_becomes_the_best(name):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_progress_on_a_parabola(name):
-    cfg = dataclasses.replace(config(name), population=20, generations=40, chunk=40)
+    cfg = dataclasses.replace(config(name), generations=40)  # the program of the short runs above
     result = wfjax.minimize(parabola, cfg)
     assert result.fitness < 0.25 * result.history.best_fitness[0] or result.fitness < 1e-4
-    assert result.fitness == pytest.approx(float(parabola(jnp.asarray([result.gains]))[0]), rel=1e-6)
+    # (near the minimum the value is a few float32 roundings of the gains: an absolute floor)
+    at_gains = float(parabola(jnp.asarray([result.gains]))[0])
+    assert result.fitness == pytest.approx(at_gains, rel=1e-6, abs=1e-9)
 
 
 def test_tune_many_refuses_colonies_of_different_structure():
