@@ -66,6 +66,12 @@ def pytest_configure(config):
     listen()
 
 
+def pytest_unconfigure(config):
+    if _state["out"] is not None:
+        _state["out"].close()
+        _state["out"] = None
+
+
 def pytest_runtest_protocol(item, nextitem):
     _state["test"] = item.nodeid  # the setup, call and teardown that follow are this test's
 

@@ -27,6 +27,7 @@ import numpy as np
 from wfjax import native, optimizers
 from wfjax.optimizers.base import sanitize
 from wfjax.results import History, Timing
+from wfjax.sim.params import traced_once, zeros_like
 
 Progress = Callable[[int, int, float, float], None]
 
@@ -89,10 +90,8 @@ def _chunk(carry, first, count, args, opt_params, optimizer, objective, capacity
     """``count`` generations (a traced int, 1 to ``capacity``) from generation ``first``: the
     carry after them and their records, in buffers of ``capacity`` rows (the rows past
     ``count`` zeros). The loop's trip count is an argument, so every chunk length of a run's
-    structure is one program (a run of 61 generations in chunks of 50, a resumed run, runs of
-    other lengths), each generation the very operations a scan over them would compile."""
-    from wfjax.sim.params import traced_once, zeros_like
-
+    structure is one program (the last 11 of 61 generations in chunks of 50, runs of other
+    lengths), each generation the very operations a scan over them would compile."""
     step = lambda c, g: _generation(optimizer, objective, args, opt_params, c, g)  # noqa: E731
     generation, (_, shapes) = traced_once(step, carry, first)
     rows = jax.tree_util.tree_map(lambda s: jax.ShapeDtypeStruct((capacity, *s.shape), s.dtype), shapes)
