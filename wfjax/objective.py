@@ -85,15 +85,20 @@ class Objective(NamedTuple):
         missed. The margins are computed with the block's rollouts, on its device (a
         candidate's margins are the same bits in any batch: tests/test_margins.py), so the
         devices share that work too (a fifth of a default generation at 50 candidates)."""
-        out = self._block_scores(gains, args)
+        return self.penalise(self._block_scores(gains, args), gains, args)
+
+    def penalise(self, fitness, gains, args):
+        """(N,) unpenalised ``fitness`` of (N, 3) ``gains`` -> the fitness where ``requirements``
+        are met, else the dominating penalty (``wfjax.margins.penalized``); as it is without
+        requirements."""
         if self.requirements is None:
-            return out
+            return fitness
         model, requirements = self.requirements
         if self.kind == "nominal":
             worst = sim.worst_fitness(args[0], self.static)
         else:  # the largest over the scenarios
             worst = jnp.max(jax.vmap(lambda p: sim.worst_fitness(p, self.static))(args[0]))
-        return margins.penalized(out, gains, model, requirements, worst)
+        return margins.penalized(fitness, gains, model, requirements, worst)
 
     def _block_scores(self, gains, args):
         """The unpenalised fitness of one device's block of candidates."""
@@ -307,9 +312,7 @@ def penalised(objective: Objective, gains, nominal_fitness, args):
             f"objective.kind={objective.kind!r} with requirements {state} is invalid: penalised is "
             "for a nominal objective with requirements"
         )
-    model, requirements = objective.requirements
-    worst = sim.worst_fitness(args[0], objective.static)
-    return margins.penalized(nominal_fitness, gains, model, requirements, worst)
+    return objective.penalise(nominal_fitness, gains, args)
 
 
 @functools.partial(jax.jit, static_argnames=("objective",))
