@@ -29,7 +29,7 @@ def test_same_seed_bit_identical_other_seed_differs():
 @pytest.mark.parametrize("optimizer", ["aca", "ga"])
 def test_chunking_does_not_change_results(optimizer):
     cfg = dataclasses.replace(SHORT, optimizer=optimizer, generations=23)
-    whole = wfjax.tune(dataclasses.replace(cfg, chunk=23))
+    whole = wfjax.tune(cfg)  # one chunk of the default 50: the program of SHORT's runs
     pieces = wfjax.tune(dataclasses.replace(cfg, chunk=7))  # 7 + 7 + 7 + 2: one program, other trips
     assert whole.gains == pieces.gains
     chex.assert_trees_all_equal(whole.history, pieces.history)
