@@ -163,9 +163,9 @@ TuneConfig.__doc__ = f"""Everything a tuning run needs (a frozen dataclass).
 
 Top-level fields: ``optimizer`` (one of {optimizers.registered()} or a chain such as
 ``aca+adam``), ``seed``, ``population`` (ants or individuals per generation),
-``generations``, ``chunk`` (at most this many generations per compiled call, for progress;
-a run is split into equal calls where it can be, so one program runs them all; does not
-change results). Sections, each a field of the same name: {", ".join(SECTIONS)}.
+``generations``, ``chunk`` (generations per call of the compiled program, for progress; one
+program runs calls of any length up to it, the shorter last one too; does not change
+results). Sections, each a field of the same name: {", ".join(SECTIONS)}.
 """
 
 
