@@ -6,9 +6,10 @@ import subprocess
 import sys
 
 
-def run_json(*jobs: tuple[list[str], dict]) -> list:
+def run_json(*jobs: tuple[list[str], dict], timeout: float | None = None) -> list:
     """Each job, (the interpreter's arguments, environment variables to add), run at once; the
-    JSON document each prints, in order (a failed child fails the test with its stderr)."""
+    JSON document each prints, in order (a failed child fails the test with its stderr; one
+    still running after ``timeout`` s is killed and fails it too)."""
     procs = [
         subprocess.Popen(
             [sys.executable, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -18,7 +19,12 @@ def run_json(*jobs: tuple[list[str], dict]) -> list:
     ]  # fmt: skip
     outs = []
     for proc in procs:
-        out, err = proc.communicate()
+        try:
+            out, err = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+            raise AssertionError(f"still running after {timeout} s (killed): {err}") from None
         assert proc.returncode == 0, err
         outs.append(json.loads(out))
     return outs

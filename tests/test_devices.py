@@ -1,6 +1,8 @@
 """Results do not depend on the device count; many colonies in one call equal single runs."""
 
 import dataclasses
+import queue
+import threading
 from pathlib import Path
 
 import chex
@@ -9,9 +11,10 @@ import pytest
 from children import run_json
 
 import wfjax
-from wfjax import xla
+from wfjax import devices, xla
 
 HELPER = Path(__file__).with_name("device_run.py")
+THREADS = Path(__file__).with_name("threads_run.py")
 
 
 def run_with_devices(*counts: int) -> list[dict]:
@@ -36,6 +39,80 @@ def test_identical_results_on_one_and_two_devices():
     np.testing.assert_array_equal(a[a <= worst], b[a <= worst])
     np.testing.assert_allclose(a, b, rtol=1e-6)
     assert one == two  # evaluate, 30 colonies of 4 optimisers (gains, best and mean), robust, minimize
+
+
+def test_many_threads_calling_at_once_neither_abort_nor_hang():
+    # 48 threads evaluating and 4 tuning (each evaluating in its progress callback) on 2 devices:
+    # without devices.admitted XLA aborted such a process after 40 s (SIGABRT)
+    (out,) = run_json(([str(THREADS)], {}), timeout=300)
+    assert out == {"calls": 52, "as_alone": 52}
+
+
+def one_slot() -> queue.SimpleQueue:
+    slots = queue.SimpleQueue()
+    slots.put(None)
+    return slots
+
+
+def test_entry_points_are_admitted_a_few_at_a_time(monkeypatch):
+    monkeypatch.setattr(devices, "_slots", one_slot())
+    started, release, order = threading.Event(), threading.Event(), []
+
+    @xla.entry
+    def inner():
+        order.append("inner")
+
+    @xla.entry
+    def holder():
+        inner()  # a call from inside a call on the same thread passes
+        started.set()
+        release.wait(30)
+        order.append("holder done")
+
+    @xla.entry
+    def other():
+        order.append("other")
+
+    first = threading.Thread(target=holder)
+    first.start()
+    assert started.wait(30)
+    second = threading.Thread(target=other)
+    second.start()
+    second.join(0.5)
+    assert second.is_alive() and order == ["inner"]  # the one slot is held: other waits
+    release.set()
+    first.join(30)
+    second.join(30)
+    assert order == ["inner", "holder done", "other"]
+
+
+def test_a_helper_carried_from_inside_a_call_takes_no_slot(monkeypatch):
+    monkeypatch.setattr(devices, "_slots", one_slot())
+    seen = []
+
+    @xla.entry
+    def helper_work():
+        seen.append("helper")
+
+    @xla.entry
+    def caller():
+        thread = threading.Thread(target=devices.carried(helper_work))
+        thread.start()
+        thread.join(10)  # with the slot held here, an uncarried helper would wait forever
+        seen.append("joined" if not thread.is_alive() else "helper still waiting")
+
+    caller()
+    assert seen == ["helper", "joined"]
+    uncarried = threading.Thread(target=helper_work)
+
+    def hold():  # holding the one slot, as a caller
+        uncarried.start()
+        uncarried.join(0.5)
+        return uncarried.is_alive()
+
+    assert devices.admitted(hold)  # the helper of an uncarried call waits for a slot
+    uncarried.join(10)
+    assert seen == ["helper", "joined", "helper"]
 
 
 def test_tune_seeds_equals_tune_for_each_seed():

@@ -379,7 +379,7 @@ def tune_many(configs, progress: Progress | None = None) -> list[TuneResult]:
     with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
         # Compile the final scoring program on the other core while the run compiles and runs;
         # its result (or its exception) is collected below.
-        warm_up = pool.submit(_final_scores, shapes, cfg)
+        warm_up = pool.submit(devices.carried(_final_scores), shapes, cfg)  # admitted as this call is
         with objective.precision_scope(cfg):
             obj, args = objective.from_config(
                 cfg, batch=len(configs) * cfg.population, unrolled_cast=run.unrolled_cast

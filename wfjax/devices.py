@@ -4,12 +4,17 @@ On a CPU, XLA runs a fused loop on one core; exposing the cores as host devices
 (``use_cpu_cores``, before JAX starts) and splitting the candidate axis over them uses
 them all (``map_candidates``: one block per device, one gather back). A batch below
 ``CROSSOVER`` candidates stays on one device. On a GPU the same code splits over the GPUs.
-Each candidate is computed on its own, so results do not depend on the device count.
+Each candidate is computed on its own, so results do not depend on the device count. The
+public entry points run a few at a time per process (``admitted``), which XLA's CPU client
+needs when many threads call them at once.
 """
 
 from __future__ import annotations
 
+import functools
 import os
+import queue
+import threading
 import warnings
 
 import jax
@@ -60,6 +65,62 @@ def device_count() -> int:
 # collectives and compile time than the second core saves (the ACA per generation at 20
 # candidates: 2.1 ms on one device, 3.9 ms on two; at 50: 4.5 vs 3.9 ms; 2-core Xeon).
 CROSSOVER = 32
+
+
+# XLA's CPU client admits 32 computations in flight per device; the launch of one more blocks
+# a thread of the two-thread pool that launches split calls (one program over several devices,
+# its blocks gathered at the end) until one finishes. When the other device's half of a split
+# call waits behind that launch, the gather never completes and XLA aborts the process after
+# 40 s: 36 or more threads calling ``wfjax.evaluate`` at once did so on 2 CPU devices (32 did
+# not; tests/test_devices.py). So wfjax's entry points (``wfjax.xla.entry``) run ENTRY_SLOTS at
+# a time per process; one keeps at most about five computations in flight (a run's two
+# pipelined chunks, its initial carry and final scoring prepared beside them), 20 in all. A
+# call from inside another on the same thread (a progress callback that evaluates) passes, as
+# does the work an entry point hands to a helper thread and waits for (``carried``).
+ENTRY_SLOTS = 4
+
+
+class _Admission(threading.local):
+    inside = False  # whether this thread runs inside an admitted call
+
+
+_admission = _Admission()
+_slots = queue.SimpleQueue()  # a token per free slot: 0.5 us a call (a BoundedSemaphore took 4.7)
+for _ in range(ENTRY_SLOTS):
+    _slots.put(None)
+
+
+def admitted(fn, *args, **kwargs):
+    """``fn(*args, **kwargs)`` once one of ``ENTRY_SLOTS`` is free (at once inside an admitted
+    call of this thread, or of the thread that handed it over with ``carried``)."""
+    if _admission.inside:
+        return fn(*args, **kwargs)
+    token = _slots.get()
+    try:
+        _admission.inside = True
+        return fn(*args, **kwargs)
+    finally:
+        _admission.inside = False
+        _slots.put(token)
+
+
+def carried(fn):
+    """``fn`` for a helper thread to run on behalf of this one, admitted as this thread is: a
+    helper of an admitted call takes no slot of its own (its caller holds one and waits for
+    it, so with every slot held so, a helper that waited for one would never get it)."""
+    if not _admission.inside:
+        return fn
+
+    @functools.wraps(fn)
+    def run(*args, **kwargs):
+        before = _admission.inside
+        _admission.inside = True
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            _admission.inside = before
+
+    return run
 
 
 def batch_devices(n: int | None) -> int:

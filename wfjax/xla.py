@@ -202,12 +202,15 @@ def apply() -> bool:
 
 def entry(fn):
     """Decorator on a public entry point (``wfjax.tune``, ``evaluate``, ``study.run_study``, ...):
-    ``apply()`` before it runs."""
+    ``apply()`` before it runs, and it runs admitted (``wfjax.devices.admitted``: a bound on the
+    calls in flight at once, which XLA's CPU client needs)."""
 
     @functools.wraps(fn)
     def applied(*args, **kwargs):
         apply()
-        return fn(*args, **kwargs)
+        from wfjax import devices  # devices imports this module
+
+        return devices.admitted(fn, *args, **kwargs)
 
     return applied
 
