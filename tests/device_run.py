@@ -12,6 +12,7 @@ import wfjax
 
 assert wfjax.use_cpu_cores(int(sys.argv[1])) == int(sys.argv[1])
 
+import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -70,6 +71,18 @@ def run() -> dict:
             plain = np.asarray(objective.fitness(obj, objective.as_gain_batch(batch, np.float32), args))
         same = plain.tobytes() == np.asarray(wfjax.evaluate(batch, c)).tobytes()
         out["one_function_same_bits"].append(same)
+    # gains and a key that a user put on one device (the last), split over every device (203)
+    # or run on the first alone (20): placed where the call runs, the host's results
+    last = jax.devices()[-1]
+    out["committed_inputs"] = [
+        np.array_equal(wfjax.evaluate(jax.device_put(g, last), cfg), wfjax.evaluate(g, cfg))
+        for g in (gains, gains[:20])
+    ] + [
+        np.array_equal(
+            wfjax.evaluate(gains, cfg, jax.device_put(jax.random.key(7), last)),
+            wfjax.evaluate(gains, cfg, jax.random.key(7)),
+        )
+    ]
     target = jnp.array([0.2, 0.4, 0.6])
     r = wfjax.minimize(lambda g: jnp.sum((g - target) ** 2, axis=1), cfg)
     out["minimize"] = {"gains": list(r.gains), "fitness": r.fitness}

@@ -31,6 +31,8 @@ def test_identical_results_on_one_and_two_devices():
     # a batch below devices.CROSSOVER runs on one device; a larger one is split over all
     assert (one.pop("placement"), two.pop("placement")) == ([1, 1], [1, 2])
     assert one.pop("one_function_same_bits") == two.pop("one_function_same_bits") == [True, True]
+    # gains and a key committed to the last device: placed where the call runs
+    assert one.pop("committed_inputs") == two.pop("committed_inputs") == [True, True, True]
     required = one.pop("required"), two.pop("required")
     assert [r["gains"] for r in required[0]] == [r["gains"] for r in required[1]]
     worst = 19200.0  # the default course's worst fitness (sim.worst_fitness): penalties lie above

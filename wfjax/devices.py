@@ -152,6 +152,18 @@ def pad_candidates(x: jax.Array, n_padded: int) -> jax.Array:
     return jnp.concatenate([x, jnp.broadcast_to(x[-1:], (n_padded - n, *x.shape[1:]))])
 
 
+def placed_like(x: jax.Array, tree) -> jax.Array:
+    """``x`` on the devices of ``tree``'s arrays where it is committed to others (a user's gains
+    or key put on one device, which a compiled call over other devices refuses); as it is
+    where it is uncommitted or there already."""
+    if not isinstance(x, jax.Array) or not x.committed:
+        return x
+    target = jax.tree_util.tree_leaves(tree)[0].sharding
+    if x.sharding.device_set == target.device_set:
+        return x
+    return jax.device_put(x, target)
+
+
 def replicate(tree, count: int | None = None):
     """Place a pytree of arrays on ``count`` local devices (default all; one: the first), once,
     so that compiled calls that take it do not copy it between devices on every call."""

@@ -241,6 +241,8 @@ def nominal(cfg, key=None, batch: int | None = None, unrolled_cast: bool = False
     if key is None:
         x64 = jax.config.jax_enable_x64
         key = _default_key(cfg.sensor.noise_seed, x64, devices.device_count(), count)
+    else:  # a user's key, maybe committed to another device than the params'
+        key = devices.placed_like(key, params)
     layout = sim.layout.choose(unrolled_cast, walls)  # one course: its walls as the cast's constants
     objective = Objective("nominal", static, layout, devices=count, requirements=_requirements(cfg))
     return objective, (params, key)
