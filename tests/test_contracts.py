@@ -1,5 +1,7 @@
 """The API's contracts on what it is given: functions, gains, seeds, configurations."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -53,6 +55,34 @@ def test_gains_must_be_real_triples(gains, message):
 
 def test_integer_gains_are_real_numbers():
     np.testing.assert_array_equal(wfjax.evaluate(np.array([0, 0, 0]), CFG), wfjax.evaluate(np.zeros(3), CFG))
+
+
+def test_bfloat16_gains_are_real_numbers():
+    exact = [0.25, 0.0, 0.375]  # exact in bfloat16 and float32
+    bfloat16 = wfjax.evaluate(jnp.asarray(exact, jnp.bfloat16), CFG)
+    np.testing.assert_array_equal(bfloat16, wfjax.evaluate(exact, CFG))
+
+
+@pytest.mark.parametrize("transform", ["jit", "jit of host gains", "vmap", "grad"])
+def test_an_entry_point_inside_a_transformation_is_refused_and_spoils_nothing(transform):
+    # a configuration no earlier call built: its params would be cached from inside the trace
+    cfg = dataclasses.replace(CFG, sensor=dataclasses.replace(CFG.sensor, noise_seed=4242 + len(transform)))
+    host = np.array([[0.3, 0.0, 0.3]], np.float32)
+    score = lambda g: jnp.sum(jnp.asarray(wfjax.evaluate(g, cfg)))  # noqa: E731
+    run = {
+        "jit": lambda: jax.jit(score)(host),
+        "jit of host gains": lambda: jax.jit(lambda: score(host))(),
+        "vmap": lambda: jax.vmap(score)(host[None]),
+        "grad": lambda: jax.grad(score)(host),
+    }[transform]
+    with pytest.raises(RuntimeError, match=r"wfjax.evaluate was called inside a JAX transformation"):
+        run()
+    with pytest.raises(RuntimeError, match=r"wfjax.simulate was called inside a JAX transformation"):
+        jax.jit(lambda g: wfjax.simulate(g, cfg).x)(host[0])
+    # outside, the same configuration scores as ever (nothing was cached from the trace)
+    fresh = dataclasses.replace(cfg, sensor=dataclasses.replace(cfg.sensor, noise_seed=cfg.sensor.noise_seed))
+    np.testing.assert_array_equal(wfjax.evaluate(host, cfg), wfjax.evaluate(host, fresh))
+    assert np.isfinite(wfjax.evaluate(host, cfg)).all()
 
 
 @pytest.mark.parametrize("seed", [1.7, "3", True, None])

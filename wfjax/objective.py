@@ -284,11 +284,9 @@ def as_gain_batch(gains, dtype):
     """(N, 3) or (3,) real gains -> (N, 3) array of ``dtype`` (a NumPy array for host gains,
     a jax.Array for a jax.Array); a ValueError for any other shape and for bool, complex or
     non-numeric gains (which a cast would silently change)."""
-    kind = np.asarray(gains).dtype.kind if not isinstance(gains, jax.Array) else gains.dtype.kind
-    if kind not in "fiu":
-        raise ValueError(
-            f"gains of dtype {np.asarray(gains).dtype} are invalid: must be real numbers (float or int)"
-        )
+    dtype_in = np.asarray(gains).dtype if not isinstance(gains, jax.Array) else gains.dtype
+    if dtype_in.kind not in "fiu" and not jnp.issubdtype(dtype_in, jnp.floating):  # bfloat16: kind V
+        raise ValueError(f"gains of dtype {dtype_in} are invalid: must be real numbers (float or int)")
     # Host gains are cast and shaped in NumPy (the same rounding as XLA's convert) and stay on
     # the host: the compiled call copies them to every device it runs on in its own dispatch.
     # Put on the default device first (jnp.asarray), they cost a transfer there and another to

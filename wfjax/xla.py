@@ -54,6 +54,11 @@ hoisting compiles whole)     compile 4.1 -> 1.2 s at 50 candidates, run 0.91x   
                              (2-vCPU EPYC); the same bits at every batch size
 ``backends_started``         whether the flags can still take effect             assume not
 (``jax._src.xla_bridge``)
+``tracing``                  an entry point called inside jit, vmap or grad is   not refused
+(``jax._src.core``)          refused with one line: it returns NumPy, and it     (JAX's own
+                             built its caches from tracers, which broke every    error; the
+                             later call in the process; 0.5 us a call            caches may
+                                                                                 hold tracers)
 ===========================  ==================================================  ===========
 
 The spinning gather between CPU devices (``wfjax.native``, a C++ XLA FFI call) is native code
@@ -154,6 +159,23 @@ def unroll_threefry() -> bool:
     return True
 
 
+def tracing() -> bool:
+    """Whether the caller runs inside a JAX transformation (jit, vmap, grad, eval_shape, ...:
+    JAX's trace context is not at its top level); False where JAX's internals do not say."""
+    clean = _trace_state_clean()
+    return clean is not None and not clean()
+
+
+@functools.cache
+def _trace_state_clean():
+    try:
+        from jax._src import core
+
+        return core.trace_state_clean
+    except (ImportError, AttributeError):
+        return None
+
+
 def _warn_once(message: str) -> None:
     if not _state["warned"]:
         _state["warned"] = True
@@ -202,12 +224,19 @@ def apply() -> bool:
 
 def entry(fn):
     """Decorator on a public entry point (``wfjax.tune``, ``evaluate``, ``study.run_study``, ...):
-    ``apply()`` before it runs, and it runs admitted (``wfjax.devices.admitted``: a bound on the
-    calls in flight at once, which XLA's CPU client needs)."""
+    ``apply()`` before it runs; a RuntimeError inside a JAX transformation (``tracing``); and it
+    runs admitted (``wfjax.devices.admitted``: a bound on the calls in flight at once, which
+    XLA's CPU client needs)."""
 
     @functools.wraps(fn)
     def applied(*args, **kwargs):
         apply()
+        if tracing():
+            raise RuntimeError(
+                f"wfjax.{fn.__name__} was called inside a JAX transformation (jit, vmap, grad, ...): "
+                "it runs compiled calls of its own and returns NumPy, so call it outside; inside "
+                "traced code use the traceable core (wfjax.sim.rollouts, wfjax.sim.rollout)"
+            )
         from wfjax import devices  # devices imports this module
 
         return devices.admitted(fn, *args, **kwargs)
