@@ -103,6 +103,29 @@ def test_bad_gains_and_no_crossing_are_defined_values():
     assert float(got.phase_margin[1]) == math.inf
 
 
+@pytest.mark.parametrize("latency", [0, 2])
+def test_a_loop_gain_above_one_up_to_nyquist_has_no_phase_or_delay_margin(latency):
+    # log-uniform gains far past the default box (0-1): many loops never bring |L| down to 1
+    model = MODEL._replace(latency=latency)
+    gains = np.exp(np.random.default_rng(5).uniform(math.log(1e-3), math.log(1e4), (300, 3)))
+    got = margins.margins(gains.astype(np.float32), model)
+    unbounded = np.isneginf(np.asarray(got.phase_margin))
+    assert unbounded.sum() > 50
+    np.testing.assert_array_equal(np.isneginf(margins.margins_numpy(gains, model).phase_margin), unbounded)
+    assert np.all(np.asarray(got.delay_margin)[unbounded] == 0.0)
+    assert np.all(np.isinf(np.asarray(got.crossover)[unbounded]))
+    # python-control's loop: |L| > 1 on a fine grid up to Nyquist, and the closed loop unstable
+    w = np.geomspace(margins.LOW_FREQUENCY, math.pi / model.dt, 4000)
+    for g in gains[unbounded][:10]:
+        loop = reference_loop(g, model)
+        assert np.all(np.abs(loop(np.exp(1j * w * model.dt))) > 1.0), g
+        assert np.max(np.abs(control.poles(control.feedback(loop, 1)))) > 1.0, g
+    # and the loops with a gain crossover keep python-control's phase margin
+    for g in gains[~unbounded][:10]:
+        k = int(np.flatnonzero((gains == g).all(axis=1))[0])
+        assert float(got.phase_margin[k]) == pytest.approx(reference_margins(g, model)[0], abs=0.05), g
+
+
 def test_every_tune_reports_its_margins_and_warns_below_the_floor():
     cfg = wfjax.TuneConfig()
     d = diagnostics.diagnose(TUNED, 7.27, np.full(8, 7.27), {"straight_steps": 0}, cfg)

@@ -29,7 +29,10 @@ regula falsi (Illinois, ``REFINEMENTS`` steps, to float precision):
   |L| < 1 (how much the gain may grow); ``lower_gain_margin`` where |L| > 1 (negative dB: how
   much it may shrink; the loop is conditionally stable, a triple integrator at low frequency).
 
-A margin with no crossing is ``inf`` (``-inf`` for the lower gain margin); never NaN.
+A margin with no crossing is ``inf`` (``-inf`` for the lower gain margin), except where |L|
+stays above 1 up to Nyquist without a gain crossover (very large gains, far outside the default
+box): there is then no phase margin (``-inf``) and no delay margin (0), and each such loop in a
+log-uniform sample over [1e-3, 1e4]^3 was closed-loop unstable; never NaN.
 Differentiated (a gradient optimiser under ``[requirements]``), a refined crossing moves as the
 crossing itself does (the implicit function theorem on its level), not as the refinement's
 steps would: the exact derivative of each margin (tests/test_margins.py: central differences),
@@ -235,9 +238,10 @@ def margins(gains, model: LoopModel, brackets: tuple | None = None) -> Margins:
 def crossing_brackets(gains, model: LoopModel) -> tuple:
     """The first stage of ``margins`` (traceable): ``(lo, hi, valid)``, (N, 2 K) each, the grid
     intervals (rad/s) that bracket the gain crossings (|L| = 1), then the phase crossings
-    (Im L = 0). Real arithmetic only (the basis on the grid is a host table), so its bits are
-    the same in any program, a loop's body included, which is where ``evaluate`` computes it
-    (``Objective.one_call``); the refinement's complex arithmetic is not (``wfjax.xla``)."""
+    (Im L = 0), and (N,) ``open_top`` (|L| > 1 at the grid's top). Real arithmetic only (the
+    basis on the grid is a host table), so its bits are the same in any program, a loop's body
+    included, which is where ``evaluate`` computes it (``Objective.one_call``); the
+    refinement's complex arithmetic is not (``wfjax.xla``)."""
     grid, table = (jnp.asarray(a, gains.dtype) for a in _grid(model))
     return _brackets(gains, jnp, grid, table)
 
@@ -266,8 +270,8 @@ def _jitted(gains, numbers, latency: int, grid, table) -> Margins:
 
 
 @functools.partial(jax.jit, static_argnames="latency")
-def _jitted_from_brackets(gains, numbers, latency: int, lo, hi, cross) -> Margins:
-    return _from_brackets(gains, LoopModel(*numbers, latency), jnp, lo, hi, cross)
+def _jitted_from_brackets(gains, numbers, latency: int, lo, hi, cross, open_top) -> Margins:
+    return _from_brackets(gains, LoopModel(*numbers, latency), jnp, lo, hi, cross, open_top)
 
 
 def _margins(gains, model: LoopModel, xp, grid, table) -> Margins:
@@ -277,16 +281,18 @@ def _margins(gains, model: LoopModel, xp, grid, table) -> Margins:
 def _brackets(gains, xp, grid, table):
     """The grid's stage: (N, 2 K) ``lo``, ``hi`` (rad/s) and ``cross`` (valid) of the gain
     crossings (|L| = 1), then the phase crossings (Im L = 0), from the basis ``table`` on
-    ``grid``. Real arithmetic only."""
+    ``grid``, and (N,) ``open_top``: |L| > 1 at the grid's top (just below Nyquist). Real
+    arithmetic only."""
     real, imag = _response(gains, table)
     above = real * real + imag * imag > 1.0  # |L| > 1, without a complex abs per grid point
     positive = imag > 0
-    return _crossings(
+    lo, hi, cross = _crossings(
         xp.stack([above[:, :-1] != above[:, 1:], positive[:, :-1] != positive[:, 1:]], axis=1), grid, xp
     )
+    return lo, hi, cross, above[:, -1]
 
 
-def _from_brackets(gains, model: LoopModel, xp, lo, hi, cross) -> Margins:
+def _from_brackets(gains, model: LoopModel, xp, lo, hi, cross, open_top) -> Margins:
     """The margins from the grid's brackets (``_brackets``): each crossing refined, then read."""
     dtype = gains.dtype
     k = CROSSINGS
@@ -307,6 +313,12 @@ def _from_brackets(gains, model: LoopModel, xp, lo, hi, cross) -> Margins:
     # the phase inside the where too: an absent crossing's inf phase would make 0 x inf in a gradient
     lead = xp.where(gain_cross, xp.maximum(xp.radians(phase), 0.0), 0.0)
     delay_margin = xp.min(xp.where(gain_cross, lead / w_gain, xp.inf), 1)
+    # |L| above 1 from the lowest frequency up to Nyquist, never crossing it: no phase margin
+    # and no delay margin (not the inf of an absent crossing; every such loop sampled was
+    # unstable, tests/test_margins.py)
+    unbounded = open_top & ~xp.any(gain_cross, axis=1)
+    phase_margin = xp.where(unbounded, -xp.inf, phase_margin)
+    delay_margin = xp.where(unbounded, 0.0, delay_margin)
 
     on_negative_axis = phase_cross & (real[:, k:] < 0)
     size = xp.hypot(real[:, k:], imag[:, k:])
