@@ -122,7 +122,7 @@ def test_interrupted_and_resumed_gives_the_same_table(uninterrupted, tmp_path):
     assert len(rows(out / study.TABLE)) == 4
     with open(out / study.TABLE, "a") as f:
         f.write("4,5.0,4,7.1")  # a torn line: the process died while writing
-    with pytest.raises(wfjax.files.OutputError, match="already holds a study"):
+    with pytest.raises(wfjax.files.OutputError, match=r"already holds a study .*run_study: resume=True"):
         study.run_study(s, out, progress=None)  # neither --resume nor --force
     lines = []
     study.run_study(s, out, resume=True, progress=lines.append)
@@ -131,7 +131,7 @@ def test_interrupted_and_resumed_gives_the_same_table(uninterrupted, tmp_path):
         "[study] batch 2/2: 6/6 colonies, " + lines[0].split("colonies, ")[1]
     ]  # only the rest ran
     other = study.study_from_dict({**SMALL, "seeds": [4, 9]})
-    with pytest.raises(ValueError, match="holds another study than this one"):
+    with pytest.raises(ValueError, match=r"holds another study than this one.*run_study: another out"):
         study.run_study(other, out, resume=True, progress=None)
 
 

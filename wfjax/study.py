@@ -532,12 +532,19 @@ def _prepare(study: Study, batches, out: Path, resume: bool, force: bool) -> int
 
     table, stored = out / TABLE, out / STUDY
     if table.exists() and not (force or resume):
-        raise files.OutputError(f"{out} already holds a study ({TABLE}); use --resume or --force", 2)
+        raise files.OutputError(
+            f"{out} already holds a study ({TABLE}); use --resume or --force "
+            "(run_study: resume=True or force=True)",
+            2,
+        )
     if resume and not force and stored.exists():
         previous = json.loads(stored.read_text())
         previous.pop("versions", None)
         if previous != json.loads(json.dumps(study.to_dict())):
-            raise ValueError(f"{stored} holds another study than this one; use another --out, or --force")
+            raise ValueError(
+                f"{stored} holds another study than this one; use another --out, or --force (run_study: "
+                "another out, or force=True)"
+            )
     if force or not resume:
         table.unlink(missing_ok=True)
     files.write_text(stored, json.dumps({**study.to_dict(), "versions": versions()}, indent=1))
