@@ -61,8 +61,15 @@ def test_bad_files_name_the_problem(tmp_path, text, message):
 
 
 def test_missing_file():
-    with pytest.raises(FileNotFoundError, match="config file not found: nope.toml"):
+    with pytest.raises(FileNotFoundError, match="config file not found: nope.toml$"):
         wfjax.load_config("nope.toml")
+
+
+def test_a_folder_or_a_device_is_not_a_config_file(tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"config file not found: .* \(it is a folder\)"):
+        wfjax.load_config(tmp_path)
+    with pytest.raises(FileNotFoundError, match=r"not found: /dev/null \(it is not a regular file\)"):
+        wfjax.load_config("/dev/null")
 
 
 def test_a_toml_file_with_a_byte_order_mark_loads(tmp_path):

@@ -53,7 +53,8 @@ def read_text(path, what: str) -> str:
     """The text of an existing file; ``FileNotFoundError`` naming ``what`` (e.g. "config file")."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"{what} not found: {path}")
+        kind = "a folder" if path.is_dir() else "not a regular file"
+        raise FileNotFoundError(f"{what} not found: {path}" + (f" (it is {kind})" if path.exists() else ""))
     try:
         return path.read_text(encoding="utf-8")
     except UnicodeDecodeError as err:
