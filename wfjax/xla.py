@@ -55,8 +55,8 @@ hoisting compiles whole)     compile 4.1 -> 1.2 s at 50 candidates, run 0.91x   
 ``backends_started``         whether the flags can still take effect             assume not
 (``jax._src.xla_bridge``)
 ``tracing``                  an entry point called inside jit, vmap or grad is   not refused
-(``jax._src.core``)          refused with one line: it returns NumPy, and it     (JAX's own
-                             built its caches from tracers, which broke every    error; the
+(``jax._src.core``; read     refused with one line: it returns NumPy, and it     (JAX's own
+with the settings off too)   built its caches from tracers, which broke every    error; the
                              later call in the process; 0.5 us a call            caches may
                                                                                  hold tracers)
 ===========================  ==================================================  ===========
