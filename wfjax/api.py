@@ -74,8 +74,7 @@ def _score(cfg: TuneConfig, gains, key, compute, nominal: bool = False, unrolled
             empty = _score(cfg, jnp.zeros((1, 3), batch.dtype), key, compute, nominal, unrolled_cast)
             return jax.tree_util.tree_map(lambda a: a[:0], empty)
         built = _built(cfg, key, n, nominal, unrolled_cast)
-        if isinstance(batch, jax.Array):  # a user's jax.Array may be committed to another device
-            batch = devices.placed_like(batch, built[1])
+        batch = devices.placed_like(batch, built[1])  # a user's jax.Array committed elsewhere
         # np.asarray, not jax.device_get: the same read-only arrays, 10-15 us sooner (an
         # evaluate of 50 gain sets 0.985x, median of 8 rounds; docs/performance-log.md)
         return jax.tree_util.tree_map(np.asarray, compute(*built, batch))

@@ -156,13 +156,12 @@ def placed_like(x: jax.Array, tree) -> jax.Array:
     """``x`` on the devices of ``tree``'s arrays where it is committed to others (a user's gains
     or key put on one device, which a compiled call over other devices refuses); as it is
     where it is uncommitted or there already."""
+    if not isinstance(x, jax.Array) or not x.committed:
+        return x
     leaves = jax.tree_util.tree_leaves(tree)
-    if not isinstance(x, jax.Array) or not x.committed or not leaves:
+    if not leaves or x.sharding.device_set == leaves[0].sharding.device_set:
         return x
-    target = leaves[0].sharding
-    if x.sharding.device_set == target.device_set:
-        return x
-    return jax.device_put(x, target)
+    return jax.device_put(x, leaves[0].sharding)
 
 
 def replicate(tree, count: int | None = None):
